@@ -1,0 +1,29 @@
+# Two commands: `make run` (set up + the main training job) and `make test` (set up + the whole suite).
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench install clean-venv
+
+$(STAMP): pyproject.toml scripts/install_mario.sh
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	bash scripts/install_mario.sh $(PY)
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(PY) -m introspective_dqn.train $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(ARGS)
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_q_lambda.py
+	$(PY) benchmarks/bench_potential.py
+
+clean-venv:
+	rm -rf $(VENV)

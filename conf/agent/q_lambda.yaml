@@ -1,0 +1,11 @@
+# Watkins Q(lambda), replacing traces, online (Alg. 1 line 13). Paper CartPole settings (sec. 4.1).
+defaults:
+  - q_lambda_schema
+  - _self_
+name: q_lambda
+gamma: 1.0
+lam: 0.25
+alpha: 0.0625        # 1/16: step size of Q(s,a), spread over the active tiles (docs/deviations.md)
+epsilon: 0.05
+trace_threshold: 1.0e-4
+max_trace_len: 64

@@ -1,0 +1,10 @@
+# gymnasium CartPole physics, one copy per population member (introspective_dqn/envs/cartpole.py).
+# max_steps: time limit (truncation, bootstrapped). 1000 > the paper's 450-700-step demos.
+defaults:
+  - cartpole_schema
+  - _self_
+name: cartpole
+max_steps: 1000
+# Box mapped by the tile coder (x, x_dot, theta, theta_dot); outside values are clipped.
+tile_low: [-2.4, -3.0, -0.2095, -3.5]
+tile_high: [2.4, 3.0, 0.2095, 3.5]

@@ -1,0 +1,220 @@
+"""Structured (dataclass) configs behind ``conf/``: typos and out-of-range values fail at once.
+
+Every YAML option in ``conf/<group>/`` extends one of the schemas below through
+its defaults list, so Hydra rejects unknown keys and wrong types while
+composing, and :func:`to_object` (``OmegaConf.to_object``) runs each schema's
+``__post_init__`` range checks.  Errors name the offending key, e.g.
+``agent.lam must be in [0, 1], got 1.5``.
+
+One config group per module: ``env`` (``introspective_dqn.envs``), ``agent``
+(``introspective_dqn.learners``), ``qfunction`` (``introspective_dqn.qfunctions``),
+``shaping`` (``introspective_dqn.shaping`` / ``potential`` / ``queue``) and
+``similarity`` (``introspective_dqn.similarity``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; its message names the key."""
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+# --------------------------------------------------------------------- env
+@dataclass
+class CartPoleConfig:
+    name: str = "cartpole"
+    #: time limit; reaching it is truncation (bootstrapped), not termination.
+    #: 1000 > the 450–700-step paper demonstrations.
+    max_steps: int = 1000
+    #: observation box the tile coder maps (x, ẋ, θ, θ̇); values outside are clipped
+    tile_low: list[float] = field(default_factory=lambda: [-2.4, -3.0, -0.2095, -3.5])
+    tile_high: list[float] = field(default_factory=lambda: [2.4, 3.0, 0.2095, 3.5])
+
+    def __post_init__(self):
+        _check(self.max_steps >= 1, f"env.max_steps must be >= 1, got {self.max_steps}")
+        _check(len(self.tile_low) == 4 and len(self.tile_high) == 4, "env.tile_low/tile_high need 4 values")
+        _check(all(h > lo for lo, h in zip(self.tile_low, self.tile_high, strict=True)),
+               "env.tile_high must exceed env.tile_low in every dimension")
+
+
+@dataclass
+class MarioRewardConfig:
+    distance: float = 1.0
+    kill: float = 42.0
+    coin: float = 16.0
+    win: float = 1024.0
+    mode: float = 32.0
+    hurt: float = -32.0
+    death: float = -42.0
+
+
+@dataclass
+class MarioConfig:
+    name: str = "mario"
+    world: int = 1
+    stage: int = 1
+    frame_skip: int = 4
+    max_steps: int = 2000
+    vector_mode: str = "sync"
+    reward: MarioRewardConfig = field(default_factory=MarioRewardConfig)
+
+    def __post_init__(self):
+        _check(1 <= self.world <= 8, f"env.world must be in 1..8, got {self.world}")
+        _check(1 <= self.stage <= 4, f"env.stage must be in 1..4, got {self.stage}")
+        _check(self.frame_skip >= 1, f"env.frame_skip must be >= 1, got {self.frame_skip}")
+        _check(self.max_steps >= 1, f"env.max_steps must be >= 1, got {self.max_steps}")
+        _check(self.vector_mode in ("sync", "async"), f"env.vector_mode must be sync|async, got {self.vector_mode}")
+
+
+# ------------------------------------------------------------------- agent
+@dataclass
+class QLambdaConfig:
+    name: str = "q_lambda"
+    gamma: float = 1.0
+    lam: float = 0.25
+    #: step size of Q(s, a); each of the n active features moves by alpha / n
+    alpha: float = 0.0625
+    epsilon: float = 0.05
+    #: truncated trace: keep the last K steps, (γλ)^K < trace_threshold
+    trace_threshold: float = 1e-4
+    max_trace_len: int = 64
+
+    def __post_init__(self):
+        _check(0.0 <= self.gamma <= 1.0, f"agent.gamma must be in [0, 1], got {self.gamma}")
+        _check(0.0 <= self.lam <= 1.0, f"agent.lam must be in [0, 1], got {self.lam}")
+        _check(self.alpha > 0.0, f"agent.alpha must be > 0, got {self.alpha}")
+        _check(0.0 <= self.epsilon <= 1.0, f"agent.epsilon must be in [0, 1], got {self.epsilon}")
+        _check(0.0 <= self.trace_threshold < 1.0, f"agent.trace_threshold must be in [0, 1), got {self.trace_threshold}")
+        _check(self.max_trace_len >= 1, f"agent.max_trace_len must be >= 1, got {self.max_trace_len}")
+
+
+# --------------------------------------------------------------- qfunction
+@dataclass
+class TileConfig:
+    name: str = "tile"
+    n_tilings: int = 16
+    bins: int = 10
+    #: fold tiles into a table of this size (None: one weight per tile)
+    hash_size: int | None = None
+
+    def __post_init__(self):
+        _check(self.n_tilings >= 1, f"qfunction.n_tilings must be >= 1, got {self.n_tilings}")
+        _check(self.bins >= 1, f"qfunction.bins must be >= 1, got {self.bins}")
+        _check(self.hash_size is None or self.hash_size >= 1, f"qfunction.hash_size must be >= 1, got {self.hash_size}")
+
+
+# ----------------------------------------------------------------- shaping
+@dataclass
+class ShapingConfig:
+    #: none | introspective | rlfd
+    name: str = "none"
+    #: ρ, the potential's scale (paper CartPole: 0.2)
+    rho: float = 0.2
+    #: priority-queue capacity qs (the paper gives none; see docs/deviations.md)
+    capacity: int = 1000
+    #: max_product (eq. 4 as printed) | nearest (§3.2's text)
+    mode: str = "max_product"
+
+    def __post_init__(self):
+        _check(self.name in ("none", "introspective", "rlfd"),
+               f"shaping.name must be none|introspective|rlfd, got {self.name}")
+        _check(self.rho >= 0.0, f"shaping.rho must be >= 0, got {self.rho}")
+        _check(self.capacity >= 1, f"shaping.capacity must be >= 1, got {self.capacity}")
+        _check(self.mode in ("max_product", "nearest"), f"shaping.mode must be max_product|nearest, got {self.mode}")
+
+
+@dataclass
+class SimilarityConfig:
+    #: raw (Gaussian on the observation, eq. 1)
+    name: str = "raw"
+    #: per-dimension std of the Gaussian (None: the env's default)
+    sigma: list[float] | None = None
+
+    def __post_init__(self):
+        _check(self.name in ("raw",), f"similarity.name must be raw, got {self.name}")
+        _check(self.sigma is None or all(s > 0 for s in self.sigma), f"similarity.sigma must be > 0, got {self.sigma}")
+
+
+# ------------------------------------------------------------------- train
+@dataclass
+class TrainConfig:
+    #: episodes per member (the run stops when every member has finished this many)
+    episodes: int | None = 200
+    #: or env steps per member (whichever comes first when both are set)
+    frames: int | None = None
+
+    def __post_init__(self):
+        _check(self.episodes is not None or self.frames is not None, "set train.episodes or train.frames")
+        _check(self.episodes is None or self.episodes >= 1, f"train.episodes must be >= 1, got {self.episodes}")
+        _check(self.frames is None or self.frames >= 1, f"train.frames must be >= 1, got {self.frames}")
+
+
+@dataclass
+class LoggingConfig:
+    tensorboard: bool = True
+    progress: bool = True
+    #: env steps between TensorBoard scalar summaries (losses, SPS, queue)
+    log_every: int = 1000
+
+    def __post_init__(self):
+        _check(self.log_every >= 1, f"logging.log_every must be >= 1, got {self.log_every}")
+
+
+@dataclass
+class Config:
+    env: Any = MISSING
+    agent: Any = MISSING
+    qfunction: Any = MISSING
+    shaping: Any = MISSING
+    similarity: Any = MISSING
+    train: TrainConfig = field(default_factory=TrainConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    seed: int = 0
+    #: P independent members trained as one batch; member k uses seed + k
+    population: int = 1
+    device: str = "cpu"
+    #: torch intra-op threads; 1 is fastest for the small per-step tensors (and avoids
+    #: OpenMP spin-waits when several runs share the cores)
+    threads: int = 1
+    #: demonstration file (docs/demo-format.md) or None
+    demos: str | None = None
+
+    def __post_init__(self):
+        _check(self.population >= 1, f"population must be >= 1, got {self.population}")
+        _check(self.threads >= 1, f"threads must be >= 1, got {self.threads}")
+        _check(self.seed >= 0, f"seed must be >= 0, got {self.seed}")
+        _check(self.device == "cpu" or self.device.startswith("cuda"), f"device must be cpu or cuda[:N], got {self.device}")
+
+
+SCHEMAS = {
+    "env": {"cartpole": CartPoleConfig, "mario": MarioConfig},
+    "agent": {"q_lambda": QLambdaConfig},
+    "qfunction": {"tile": TileConfig},
+    "shaping": {"shaping": ShapingConfig},
+    "similarity": {"similarity": SimilarityConfig},
+}
+
+
+def register_configs() -> None:
+    """Register the schemas as ``<group>/<name>_schema`` for the YAML files to extend."""
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    for group, options in SCHEMAS.items():
+        for name, node in options.items():
+            cs.store(group=group, name=f"{name}_schema", node=node)
+
+
+def to_object(cfg: DictConfig) -> Config:
+    """Instantiate the dataclasses, running every range check."""
+    return OmegaConf.to_object(cfg)

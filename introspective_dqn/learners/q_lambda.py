@@ -1,0 +1,203 @@
+"""Watkins Q(λ) with replacing traces over sparse binary features, batched over a population.
+
+Implements the online update of Algorithm 1, line 13, with eligibility traces:
+
+    δ_t = r_t + F(s_t, a_t, s_{t+1}, a_{t+1}) + γ (1 − term_t) max_b Q(s_{t+1}, b) − Q(s_t, a_t)
+    w  ← w + α δ_t e_t
+
+* **Replacing traces** (Singh & Sutton 1996): the features active in s_t get
+  trace 1 for a_t and 0 for every other action; older traces decay by γλ.
+* **Watkins' cut**: when the next action a_{t+1} is exploratory (its Q is below
+  the max), all traces are zeroed after the update; so they are at episode end.
+* **Terminal** steps do not bootstrap; a time-limit truncation does.
+* **F** is the shaping term (``introspective_dqn.shaping.shaping_reward``); zero
+  for plain Q(λ).
+
+Truncated trace (deviation, see ``docs/deviations.md``).  A dense trace over
+16 tilings × 14 641 cells × 2 actions per member would cost a full sweep of the
+weights per step.  Instead the last K steps are kept in a ring buffer —
+(active features, action, step) — with K the smallest integer such that
+(γλ)^K < ``trace_threshold`` (capped at ``max_trace_len``).  A feature's
+replacing trace is then (γλ)^(t − t_last) where t_last is the last step the
+feature was active; older ring entries of the same feature are *not owners*
+and contribute nothing (that is what "replace" and "clear other actions"
+mean).  The only approximation is dropping traces older than K steps, whose
+coefficient is below ``trace_threshold``; with the threshold at 0 and episodes
+shorter than ``max_trace_len`` the update equals the dense one exactly (tested).
+
+``alpha`` is the step size of Q(s, a): each active weight moves by
+α/n_active · δ · e (the usual tile-coding normalisation).
+
+Random numbers (ε-greedy, tie-breaking) come from :mod:`introspective_dqn.rng`
+keyed by the member's seed and its own step count, so a member's run does not
+depend on the population around it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from introspective_dqn import rng
+from introspective_dqn.qfunctions.tile import LinearQ
+
+
+def trace_length(gamma_lambda: float, threshold: float, max_len: int) -> int:
+    """Steps a truncated trace keeps: the smallest K with (γλ)^K < threshold, capped at max_len."""
+    if gamma_lambda <= 0.0:
+        return 1
+    if gamma_lambda >= 1.0 or threshold <= 0.0:
+        return max_len
+    return max(1, min(max_len, math.ceil(math.log(threshold) / math.log(gamma_lambda))))
+
+
+def epsilon_greedy(q: torch.Tensor, explore: torch.Tensor, random_action: torch.Tensor, tie_u: torch.Tensor):
+    """ε-greedy with uniform tie-breaking among maximal actions.
+
+    Args:
+        q: ``[P, A]`` action values.
+        explore: ``[P]`` bool, take a uniformly random action (probability ε).
+        random_action: ``[P]`` long, that random action.
+        tie_u: ``[P, A]`` uniforms in ``[1, 2)`` that break ties among greedy actions.
+
+    Returns ``(action [P] long, exploratory [P] bool)`` where *exploratory*
+    means Q(s, action) < max_b Q(s, b) — the condition that cuts Watkins' trace.
+    """
+    ties = q == q.amax(-1, keepdim=True)
+    greedy = (ties * tie_u).argmax(-1)
+    action = torch.where(explore, random_action, greedy)
+    exploratory = ~ties.gather(1, action[:, None]).squeeze(1)
+    return action, exploratory
+
+
+def draw_exploration(u: torch.Tensor, epsilon: float, n_actions: int):
+    """Split uniforms ``[..., A + 2]`` into (explore, random action, tie-break) for :func:`epsilon_greedy`."""
+    explore = u[..., 0] < epsilon
+    random_action = (u[..., 1] * n_actions).long().clamp_(max=n_actions - 1)
+    return explore, random_action, u[..., 2 : 2 + n_actions] + 1.0
+
+
+class WatkinsQLambda(nn.Module):
+    """Online Watkins Q(λ) for P members over a :class:`LinearQ`.
+
+    Args:
+        qfn: the linear Q (its coder gives the active features).
+        gamma, lam, alpha, epsilon: the paper's γ, λ, α, ε.
+        seeds: ``[P]`` member seeds (int64) for the random streams.
+        trace_threshold, max_trace_len: the truncated-trace bound.
+    """
+
+    #: random-stream counter layout: counter = step * _LANES_PER_STEP + purpose
+    _LANES_PER_STEP = 2
+    _NEXT_ACTION, _RESET_ACTION = 0, 1
+    #: steps of random numbers generated per call
+    _CHUNK = 256
+
+    def __init__(
+        self,
+        qfn: LinearQ,
+        gamma: float,
+        lam: float,
+        alpha: float,
+        epsilon: float,
+        seeds: torch.Tensor,
+        trace_threshold: float = 1e-4,
+        max_trace_len: int = 64,
+    ):
+        super().__init__()
+        self.qfn = qfn
+        self.gamma, self.lam, self.alpha, self.epsilon = float(gamma), float(lam), float(alpha), float(epsilon)
+        P, F, A = qfn.weight.shape
+        T = qfn.n_active
+        dev = qfn.weight.device
+        self.K = K = trace_length(self.gamma * self.lam, trace_threshold, max_trace_len)
+        self.register_buffer("keys", rng.member_keys(torch.as_tensor(seeds, dtype=torch.int64, device=dev)))
+        # Ring buffer of the last K steps: member-global feature rows, flat weight
+        # indices (row * A + action) and each entry's replacing trace e: (γλ)^age,
+        # 0 once cut, 0 once a newer step activated the same feature.
+        self.register_buffer("tr_row", torch.full((P, K, T), -1, dtype=torch.int64, device=dev))
+        self.register_buffer("tr_flat", torch.zeros(P, K, T, dtype=torch.int64, device=dev))
+        self.register_buffer("trace", torch.zeros(P, K, T, device=dev))
+        # factor applied to every trace at the next step: γλ, or 0 after a cut
+        self.register_buffer("next_decay", torch.full((P, 1, 1), self.gamma * self.lam, device=dev))
+        self.t = 0  # global step counter (python int; saved via get_extra_state)
+        self._chunks: dict[int, tuple[int, torch.Tensor]] = {}
+        self._A, self._T = A, T
+        self._step_size = self.alpha / T
+
+    # ------------------------------------------------------------- acting
+    def act(self, q: torch.Tensor, purpose: int = _NEXT_ACTION):
+        """ε-greedy action for every member at the current step (Alg. 1 lines 7, 12).
+
+        The random numbers are a pure function of (member seed, step, purpose);
+        they are drawn ``_CHUNK`` steps at a time.
+        """
+        start, chunk = self._chunks.get(purpose, (None, None))
+        if chunk is None or not (start <= self.t < start + self._CHUNK):
+            start = self.t
+            steps = torch.arange(start, start + self._CHUNK, device=self.keys.device)
+            u = rng.uniform_grid(self.keys, steps * self._LANES_PER_STEP + purpose, self._A + 2)
+            chunk = [x.transpose(0, 1).contiguous() for x in draw_exploration(u, self.epsilon, self._A)]
+            self._chunks[purpose] = (start, chunk)
+        i = self.t - start
+        return epsilon_greedy(q, chunk[0][i], chunk[1][i], chunk[2][i])
+
+    # ------------------------------------------------------------- update
+    def update(
+        self,
+        rows: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        q_next: torch.Tensor,
+        terminated: torch.Tensor,
+        cut: torch.Tensor,
+        shaping: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """One online step for every member (Alg. 1 line 13); returns δ ``[P]``.
+
+        Args:
+            rows: ``[P, T]`` member-global active features of s_t (``LinearQ.features``).
+            action: ``[P]`` a_t.
+            reward: ``[P]`` r_t (environment reward).
+            q_next: ``[P, A]`` Q(s_{t+1}, ·) before this update.
+            terminated: ``[P]`` bool, s_{t+1} is terminal (no bootstrap).
+            cut: ``[P]`` bool, zero all traces after this update (a_{t+1}
+                exploratory, or the episode ended).
+            shaping: ``[P]`` the shaping term F, or None.
+        """
+        w = self.qfn.weight.view(-1)
+        t, K = self.t, self.K
+        flat = torch.add(action[:, None], rows, alpha=self._A)  # [P, T] indices of (s_t, a_t)
+        q_next_max = q_next.amax(-1).masked_fill_(terminated, 0.0)
+        delta = torch.add(reward - w.take(flat).sum(-1), q_next_max, alpha=self.gamma)
+        if shaping is not None:
+            delta = delta + shaping
+
+        # decay every trace by γλ (or kill all after a cut), then push (s_t, a_t)
+        # with trace 1: the older entries of its features are replaced (same
+        # action) or cleared (other actions)
+        slot = t % K
+        self.trace.mul_(self.next_decay)
+        self.trace.masked_fill_(self.tr_row == rows[:, None, :], 0.0)
+        self.tr_row[:, slot] = rows
+        self.tr_flat[:, slot] = flat
+        self.trace[:, slot] = 1.0
+        w.index_add_(0, self.tr_flat.view(-1), (self.trace * (delta * self._step_size)[:, None, None]).view(-1))
+
+        # Watkins' cut / episode end: every trace written so far dies
+        self.next_decay = torch.where(cut[:, None, None], 0.0, self.gamma * self.lam)
+        self.t = t + 1
+        return delta
+
+    def reset_traces(self, mask: torch.Tensor) -> None:
+        """Kill the traces of members in ``mask`` now."""
+        self.trace.masked_fill_(mask[:, None, None], 0.0)
+
+    def get_extra_state(self):
+        return {"t": self.t}
+
+    def set_extra_state(self, state):
+        self.t = int(state["t"])
+        self._chunks = {}

@@ -1,0 +1,105 @@
+"""Run outputs: ``metrics.csv`` (one row per finished episode per member) and TensorBoard.
+
+Not a paper concept; this is the monitoring contract every later tool
+(``introspective_dqn.analyze``, the notebook) reads:
+
+* ``metrics.csv`` — columns :data:`METRIC_COLUMNS`, one row per finished
+  episode per member, written and flushed as episodes finish, so killing the
+  run loses no finished episode.  ``return`` is the environment's own,
+  unshaped return; ``shaped_return`` adds the shaping terms F.
+* TensorBoard, through ``torch.utils.tensorboard.SummaryWriter``, with
+  CleanRL's keys (``charts/episodic_return``, ``charts/SPS``, ``losses/...``)
+  and the config as a markdown table under ``hyperparameters``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from collections.abc import Sequence
+
+METRIC_COLUMNS = (
+    "member",
+    "seed",
+    "episode",
+    "env_steps",
+    "return",
+    "shaped_return",
+    "length",
+    "wall_time",
+)
+
+
+class RunMonitor:
+    """Writes the run's ``metrics.csv`` and TensorBoard events under ``out_dir``."""
+
+    def __init__(self, out_dir: str, tensorboard: bool = True, hparams: dict | None = None):
+        os.makedirs(out_dir, exist_ok=True)
+        self.out_dir = out_dir
+        self.csv_path = os.path.join(out_dir, "metrics.csv")
+        self.tb_dir = os.path.join(out_dir, "tb")
+        new = not os.path.exists(self.csv_path) or os.path.getsize(self.csv_path) == 0
+        self._fh = open(self.csv_path, "a", newline="")
+        self._csv = csv.writer(self._fh)
+        if new:
+            self._csv.writerow(METRIC_COLUMNS)
+            self._fh.flush()
+        self._t0 = time.perf_counter()
+        self.rows_written = 0
+        self.writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(self.tb_dir)
+            if hparams:
+                table = "\n".join(f"|{k}|{v}|" for k, v in sorted(hparams.items()))
+                self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+
+    # -------------------------------------------------------------- episodes
+    def episodes(
+        self,
+        member: Sequence[int],
+        seed: Sequence[int],
+        episode: Sequence[int],
+        env_steps: Sequence[int],
+        ret: Sequence[float],
+        shaped_return: Sequence[float],
+        length: Sequence[int],
+        step: int,
+    ) -> None:
+        """Append finished episodes (one row each) and flush."""
+        wall = round(time.perf_counter() - self._t0, 3)
+        rows = zip(member, seed, episode, env_steps, ret, shaped_return, length, strict=True)
+        for m, s, e, n, r, sr, ln in rows:
+            self._csv.writerow((m, s, e, n, _fmt(r), _fmt(sr), ln, wall))
+        self._fh.flush()
+        self.rows_written += len(member)
+        if self.writer is not None and len(member):
+            self.writer.add_scalar("charts/episodic_return", sum(ret) / len(ret), step)
+            self.writer.add_scalar("charts/episodic_length", sum(length) / len(length), step)
+            self.writer.add_scalar("charts/episodic_shaped_return", sum(shaped_return) / len(shaped_return), step)
+
+    # --------------------------------------------------------------- scalars
+    def scalar(self, key: str, value: float, step: int) -> None:
+        if self.writer is not None:
+            self.writer.add_scalar(key, value, step)
+
+    def histogram(self, key: str, values, step: int) -> None:
+        if self.writer is not None and len(values):
+            self.writer.add_histogram(key, values, step)
+
+    def close(self) -> None:
+        self._fh.flush()
+        self._fh.close()
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
+
+
+def _fmt(x: float) -> str:
+    x = float(x)
+    if math.isfinite(x) and x == int(x) and abs(x) < 1e15:
+        return str(int(x))
+    return repr(x)

@@ -1,0 +1,183 @@
+"""Tile coding and the linear Q over active tiles (paper §4.1: "tile coding ... with 16 10×10 tilings").
+
+A *coder* maps observations ``[..., d]`` to the indices of their active binary
+features ``[..., n_active]``; :class:`LinearQ` holds one weight per (feature,
+action) per population member, so Q(s, a) = Σ_{i active} w[a, i].
+
+* :class:`TileCoder` — ``n_tilings`` uniform grids of ``bins`` cells per
+  dimension, each displaced by the *asymmetric* offsets of Miller & Glanz
+  (Sutton & Barto 2018, §9.5.4): tiling j is shifted by j·(2i+1)/n_tilings of a
+  cell in dimension i.  Observations are clipped to ``[low, high]`` first, so an
+  out-of-range state activates the edge tiles.  Each tiling owns
+  ``(bins+1)**d`` cells (the extra one holds the displaced edge), and an
+  optional ``hash_size`` folds every (tiling, cell) into a fixed table, bounding
+  memory whatever d is.
+* :class:`OneHotCoder` — one active feature per observation dimension for
+  integer-valued observations (the Mario features): the linear Q is then a
+  table per feature value.
+
+Everything is one batch of tensor ops over the leading dims; nothing loops over
+tilings or members.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+_HASH_PRIMES = (1, 2654435761, 805459861, 3674653429, 2097192037, 1434869437, 2165219737)
+
+
+class TileCoder(nn.Module):
+    """Asymmetrically offset uniform tilings over a box.
+
+    Args:
+        low, high: the box (length-d sequences) mapped onto each grid.
+        n_tilings: number of tilings (= active features per state).
+        bins: cells per dimension in each tiling.
+        hash_size: if given, fold indices into ``[0, hash_size)``.
+    """
+
+    def __init__(
+        self,
+        low: Sequence[float],
+        high: Sequence[float],
+        n_tilings: int = 16,
+        bins: int = 10,
+        hash_size: int | None = None,
+        device: torch.device | str | None = None,
+    ):
+        super().__init__()
+        low_t = torch.as_tensor(low, dtype=torch.float32, device=device)
+        high_t = torch.as_tensor(high, dtype=torch.float32, device=device)
+        if low_t.ndim != 1 or low_t.shape != high_t.shape:
+            raise ValueError("low and high must be 1-D sequences of the same length")
+        if not bool((high_t > low_t).all()):
+            raise ValueError("every high must exceed its low")
+        if n_tilings < 1 or bins < 1:
+            raise ValueError(f"n_tilings and bins must be >= 1, got {n_tilings}, {bins}")
+        if hash_size is not None and hash_size < 1:
+            raise ValueError(f"hash_size must be >= 1 or None, got {hash_size}")
+        d = low_t.numel()
+        self.obs_dim, self.n_tilings, self.bins, self.hash_size = d, n_tilings, bins, hash_size
+        self.register_buffer("low", low_t)
+        self.register_buffer("scale", bins / (high_t - low_t))
+        j = torch.arange(n_tilings, dtype=torch.float64)[:, None]
+        disp = torch.arange(1, 2 * d, 2, dtype=torch.float64)[None, :]  # 1, 3, 5, ...
+        self.register_buffer("offsets", torch.remainder(j * disp / n_tilings, 1.0).float())
+        side = bins + 1
+        self.cells_per_tiling = side**d
+        if hash_size is None:
+            strides = torch.tensor([side**i for i in range(d)], dtype=torch.int64)
+            base = torch.arange(n_tilings, dtype=torch.int64) * self.cells_per_tiling
+        else:
+            primes = [_HASH_PRIMES[i % len(_HASH_PRIMES)] * (i // len(_HASH_PRIMES) + 1) for i in range(d)]
+            strides = torch.tensor(primes, dtype=torch.int64)
+            base = torch.arange(n_tilings, dtype=torch.int64) * 2246822519
+        self.register_buffer("strides", strides.to(device))
+        self.register_buffer("base", base.to(device))
+        self.register_buffer("strides_f", strides.double().to(device))
+        self.register_buffer("base_f", base.double().to(device))
+        self.register_buffer("neg_low_scaled", -low_t * self.scale)
+
+    @property
+    def n_active(self) -> int:
+        return self.n_tilings
+
+    @property
+    def n_features(self) -> int:
+        return self.hash_size if self.hash_size is not None else self.n_tilings * self.cells_per_tiling
+
+    def forward(self, obs: torch.Tensor, base: torch.Tensor | None = None) -> torch.Tensor:
+        """Active tile indices ``[..., n_tilings]`` (int64) of ``obs [..., d]``.
+
+        ``base`` (broadcastable to the output) is added to every index, e.g. a
+        per-member offset into a stacked weight table.
+        """
+        if obs.shape[-1] != self.obs_dim:
+            raise ValueError(f"obs has {obs.shape[-1]} dims, the coder expects {self.obs_dim}")
+        scaled = torch.addcmul(self.neg_low_scaled, obs, self.scale).clamp_(0.0, float(self.bins))
+        coords = (scaled.unsqueeze(-2) + self.offsets).floor_()  # [..., T, d]
+        if self.hash_size is None:
+            # exact in float64 (< 2**53); one matmul instead of mul + sum
+            idx = (coords.double() @ self.strides_f).add_(self.base_f).long()
+        else:
+            idx = torch.remainder((coords.long() * self.strides).sum(-1) + self.base, self.hash_size)
+        return idx if base is None else idx + base
+
+
+class OneHotCoder(nn.Module):
+    """One active feature per dimension of an integer-valued observation.
+
+    Dimension i with integer range ``[low_i, high_i]`` owns ``high_i − low_i + 1``
+    consecutive features; values are rounded and clipped into the range.
+    """
+
+    def __init__(self, low: Sequence[int], high: Sequence[int], device: torch.device | str | None = None):
+        super().__init__()
+        low_t = torch.as_tensor(low, dtype=torch.int64, device=device)
+        high_t = torch.as_tensor(high, dtype=torch.int64, device=device)
+        if low_t.ndim != 1 or low_t.shape != high_t.shape or not bool((high_t >= low_t).all()):
+            raise ValueError("low/high must be 1-D, equal length, with high >= low")
+        sizes = high_t - low_t + 1
+        self.obs_dim = low_t.numel()
+        self._n_features = int(sizes.sum())
+        self.register_buffer("low_i", low_t)
+        self.register_buffer("high_i", high_t)
+        self.register_buffer("base", torch.cumsum(sizes, 0) - sizes)
+
+    @property
+    def n_active(self) -> int:
+        return self.obs_dim
+
+    @property
+    def n_features(self) -> int:
+        return self._n_features
+
+    def forward(self, obs: torch.Tensor, base: torch.Tensor | None = None) -> torch.Tensor:
+        v = torch.round(obs).to(torch.int64)
+        v = torch.minimum(torch.maximum(v, self.low_i), self.high_i)
+        idx = v - self.low_i + self.base
+        return idx if base is None else idx + base
+
+
+class LinearQ(nn.Module):
+    """Q(s, ·) = Σ over active features of w[member, feature, ·] (one weight table per member).
+
+    ``weight`` is ``[P, F, A]`` — feature-major, so the active rows of a state
+    give every action's value in one gather — zero-initialised as in Alg. 1
+    line 2.  :meth:`features` returns *member-global* feature indices
+    (``member · F + feature``) so that learners index ``weight.view(P·F, A)``
+    directly, with no per-member offset arithmetic on the hot path.
+    """
+
+    def __init__(self, coder: nn.Module, n_actions: int, population: int = 1, device=None):
+        super().__init__()
+        if population < 1:
+            raise ValueError(f"population must be >= 1, got {population}")
+        self.coder = coder
+        self.n_actions, self.population, self.n_features = n_actions, population, coder.n_features
+        self.weight = nn.Parameter(
+            torch.zeros(population, coder.n_features, n_actions, device=device), requires_grad=False
+        )
+        self.register_buffer("member_base", torch.arange(population, device=device)[:, None] * coder.n_features)
+
+    @property
+    def n_active(self) -> int:
+        return self.coder.n_active
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """``obs [P, d]`` → member-global active feature indices ``[P, T]``
+        (``[P, B, d]`` → ``[P, B, T]``)."""
+        base = self.member_base if obs.ndim == 2 else self.member_base[:, :, None]
+        return self.coder(obs, base)
+
+    def values(self, gidx: torch.Tensor) -> torch.Tensor:
+        """Member-global indices ``[P, T]`` → ``[P, A]`` (or ``[P, B, T]`` → ``[P, B, A]``)."""
+        rows = self.weight.view(-1, self.n_actions).index_select(0, gidx.reshape(-1))
+        return rows.view(*gidx.shape, self.n_actions).sum(-2)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.values(self.features(obs))

@@ -1,0 +1,64 @@
+"""PopulationCartPole: gymnasium's physics, per-member seeds, no auto-reset, truncation."""
+
+import gymnasium as gym
+import numpy as np
+
+from introspective_dqn.envs.cartpole import PopulationCartPole
+
+
+def test_matches_gymnasium_cartpole_member_by_member():
+    P = 6
+    env = PopulationCartPole(P, max_episode_steps=60)
+    obs, _ = env.reset(seed=10)
+    refs = [gym.make("CartPole-v1", max_episode_steps=60) for _ in range(P)]
+    ref_obs = [r.reset(seed=10 + k)[0] for k, r in enumerate(refs)]
+    np.testing.assert_array_equal(obs, np.stack(ref_obs))
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        a = rng.integers(0, 2, P)
+        obs, rew, term, trunc, _ = env.step(a)
+        for k in range(P):
+            o, r, te, tr, _ = refs[k].step(int(a[k]))
+            np.testing.assert_array_equal(obs[k], o)
+            assert (te, tr, r) == (term[k], trunc[k], rew[k])
+            if te or tr:
+                ref_o, _ = refs[k].reset()
+        done = term | trunc
+        if done.any():
+            obs, _ = env.reset(options={"reset_mask": done})
+            for k in np.flatnonzero(done):
+                np.testing.assert_array_equal(obs[k], refs[k].unwrapped.state.astype(np.float32))
+
+
+def test_no_auto_reset_and_truncation_is_not_termination():
+    env = PopulationCartPole(2, max_episode_steps=5)
+    env.reset(seed=0)
+    for _ in range(4):
+        _, _, term, trunc, _ = env.step(np.array([0, 1]))
+    _, _, term, trunc, _ = env.step(np.array([0, 1]))
+    assert trunc.all() and not term.any()
+    # stepping a finished member without reset keeps integrating: no hidden reset
+    before = env.state.copy()
+    env.step(np.array([0, 1]))
+    assert np.all(np.abs(env.state - before) > 0)
+
+
+def test_population_member_is_independent_of_population_size():
+    big = PopulationCartPole(4, max_episode_steps=200)
+    small = PopulationCartPole(1, max_episode_steps=200)
+    ob, _ = big.reset(seed=3)
+    os_, _ = small.reset(seed=5)
+    np.testing.assert_array_equal(ob[2], os_[0])
+
+
+def test_snapshot_round_trip():
+    env = PopulationCartPole(3, max_episode_steps=50)
+    env.reset(seed=1)
+    for _ in range(7):
+        env.step(np.array([1, 0, 1]))
+    snap = env.get_state()
+    a = [env.step(np.array([0, 0, 1]))[0] for _ in range(5)]
+    env.reset(options={"reset_mask": np.array([True, False, False])})
+    env.set_state(snap)
+    b = [env.step(np.array([0, 0, 1]))[0] for _ in range(5)]
+    np.testing.assert_array_equal(np.stack(a), np.stack(b))

@@ -1,0 +1,146 @@
+"""Watkins Q(λ) (Alg. 1 line 13): hand-computed updates and a dense-trace reference."""
+
+import numpy as np
+import pytest
+import torch
+
+from introspective_dqn.learners.q_lambda import WatkinsQLambda, epsilon_greedy, trace_length
+from introspective_dqn.qfunctions.tile import LinearQ, OneHotCoder, TileCoder
+
+
+def chain_learner(w0, gamma=0.9, lam=0.5, alpha=0.5):
+    coder = OneHotCoder([0], [2])  # three states, one active feature each
+    q = LinearQ(coder, n_actions=2, population=1)
+    q.weight.data[0] = torch.tensor(w0)
+    return WatkinsQLambda(q, gamma, lam, alpha, epsilon=0.0, seeds=torch.tensor([0]),
+                          trace_threshold=0.0, max_trace_len=16)
+
+
+def step(agent, s, a, r, s_next, term=False, cut=False):
+    q = agent.qfn
+    rows = q.features(torch.tensor([[float(s)]]))
+    q_next = q.values(q.features(torch.tensor([[float(s_next)]])))
+    if term:
+        q_next = torch.full_like(q_next, 100.0)  # must be ignored at a terminal step
+    return agent.update(rows, torch.tensor([a]), torch.tensor([float(r)]), q_next,
+                        torch.tensor([term]), torch.tensor([cut])).item()
+
+
+def test_hand_computed_three_state_chain():
+    # weights w[s, a]; γ=0.9, λ=0.5 (γλ=0.45), α=0.5, one active feature per state
+    agent = chain_learner([[0.0, 0.5], [0.2, 0.0], [1.0, 0.0]])
+    w = agent.qfn.weight[0]
+    # step 0: (s0,a1) r=0 → s1, Q(s1)=[.2,0]; δ = .9*.2 - .5 = -.32; w[0,1] = .5 - .16
+    assert step(agent, 0, 1, 0, 1) == pytest.approx(-0.32)
+    assert w[0, 1].item() == pytest.approx(0.34)
+    # step 1: (s1,a0) r=1 → s2, Q(s2)=[1,0]; δ = 1 + .9 - .2 = 1.7; traces (s0,a1)=.45, (s1,a0)=1;
+    # the next action is exploratory, so the trace is cut after this update
+    assert step(agent, 1, 0, 1, 2, cut=True) == pytest.approx(1.7)
+    assert w[1, 0].item() == pytest.approx(0.2 + 0.85)
+    assert w[0, 1].item() == pytest.approx(0.34 + 0.5 * 1.7 * 0.45)  # 0.7225
+    # step 2: (s2,a1) r=0 → s0, Q(s0)=[0,.7225]; δ = .9*.7225 = .65025; after the cut only (s2,a1) learns
+    assert step(agent, 2, 1, 0, 0) == pytest.approx(0.65025)
+    assert w[2, 1].item() == pytest.approx(0.325125)
+    assert w[0, 1].item() == pytest.approx(0.7225)
+    # step 3: (s0,a1) r=0 → s1, Q(s1)=[1.05,0]; δ = .945 - .7225 = .2225; traces (s2,a1)=.45, (s0,a1)=1
+    assert step(agent, 0, 1, 0, 1) == pytest.approx(0.2225)
+    assert w[0, 1].item() == pytest.approx(0.83375)
+    assert w[2, 1].item() == pytest.approx(0.325125 + 0.5 * 0.2225 * 0.45)  # 0.3751875
+    # step 4: (s1,a0) r=-1, terminal: no bootstrap; δ = -1 - 1.05 = -2.05;
+    # traces (s2,a1)=.2025, (s0,a1)=.45, (s1,a0)=1; the episode end cuts them
+    assert step(agent, 1, 0, -1, 2, term=True, cut=True) == pytest.approx(-2.05)
+    assert w[1, 0].item() == pytest.approx(0.025)
+    assert w[0, 1].item() == pytest.approx(0.3725)
+    assert w[2, 1].item() == pytest.approx(0.167625)
+    # step 5 (new episode): (s0,a1) r=0 → s0; δ = .9*.3725 - .3725 = -.03725
+    assert step(agent, 0, 1, 0, 0) == pytest.approx(-0.03725)
+    assert w[0, 1].item() == pytest.approx(0.353875)
+    # step 6: (s0,a1) again, r=1 → s1, truncated (not terminal: bootstraps on Q(s1)=[.025,0]);
+    # δ = 1 + .0225 - .353875; the replacing trace of (s0,a1) is 1, not 1 + .45
+    assert step(agent, 0, 1, 1, 1, cut=True) == pytest.approx(0.668625)
+    assert w[0, 1].item() == pytest.approx(0.353875 + 0.5 * 0.668625)
+    # step 7: (s2,a1) r=0 → s2, Q(s2)=[1,.167625]; δ = .9 - .167625
+    assert step(agent, 2, 1, 0, 2) == pytest.approx(0.732375)
+    assert w[2, 1].item() == pytest.approx(0.5338125)
+    # step 8: (s2,a0) r=0 → s1; δ = .9*.025 - 1 = -.9775; (s2,a1)'s trace is cleared
+    # (Singh & Sutton's replacing traces), so w[2,1] must not move
+    assert step(agent, 2, 0, 0, 1) == pytest.approx(-0.9775)
+    assert w[2, 0].item() == pytest.approx(0.51125)
+    assert w[2, 1].item() == pytest.approx(0.5338125)
+
+
+def dense_reference(features, actions, rewards, terms, cuts, n_features, n_actions, gamma, lam, alpha):
+    """Textbook Watkins Q(λ), dense replacing traces with clearing (Sutton & Barto 1998, Fig. 8.8 style)."""
+    w = np.zeros((n_features, n_actions))
+    e = np.zeros_like(w)
+    T = features.shape[1]
+    deltas = []
+    for t in range(len(actions) - 1):
+        f, a, f2 = features[t], actions[t], features[t + 1]
+        q_next = w[f2].sum(0)
+        delta = rewards[t] + (0.0 if terms[t] else gamma * q_next.max()) - w[f, a].sum()
+        e[f, :] = 0.0
+        e[f, a] = 1.0
+        w += alpha / T * delta * e
+        e = np.zeros_like(e) if cuts[t] else gamma * lam * e
+        deltas.append(delta)
+    return w, np.array(deltas)
+
+
+@pytest.mark.parametrize("threshold,tol", [(0.0, 1e-5), (1e-3, 2e-2)])
+def test_truncated_trace_matches_dense_reference(threshold, tol):
+    rng = np.random.default_rng(0)
+    P, n_steps, gamma, lam, alpha = 3, 60, 0.95, 0.9, 0.3
+    coder = TileCoder([0.0, 0.0], [1.0, 1.0], n_tilings=4, bins=3)
+    q = LinearQ(coder, n_actions=3, population=P)
+    agent = WatkinsQLambda(q, gamma, lam, alpha, 0.1, torch.arange(P), trace_threshold=threshold,
+                           max_trace_len=64)
+    # a random walk that revisits tiles, with random terminals and Watkins cuts
+    obs = np.clip(np.cumsum(rng.normal(0, 0.15, size=(P, n_steps + 1, 2)), 1) % 1.0, 0, 1).astype(np.float32)
+    actions = rng.integers(0, 3, size=(P, n_steps + 1))
+    rewards = rng.normal(size=(P, n_steps)).astype(np.float32)
+    terms = rng.random((P, n_steps)) < 0.05
+    cuts = terms | (rng.random((P, n_steps)) < 0.1)
+    feats = coder(torch.from_numpy(obs)).numpy()  # per-member local indices
+    for t in range(n_steps):
+        rows = q.features(torch.from_numpy(obs[:, t]))
+        q_next = q.values(q.features(torch.from_numpy(obs[:, t + 1])))
+        agent.update(rows, torch.from_numpy(actions[:, t]), torch.from_numpy(rewards[:, t]), q_next,
+                     torch.from_numpy(terms[:, t]), torch.from_numpy(cuts[:, t]))
+    for p in range(P):
+        w_ref, _ = dense_reference(feats[p], actions[p], rewards[p], terms[p], cuts[p],
+                                   coder.n_features, 3, gamma, lam, alpha)
+        np.testing.assert_allclose(q.weight[p].numpy(), w_ref, atol=tol, rtol=0)
+
+
+def test_trace_length_bound():
+    assert trace_length(0.25, 1e-4, 64) == 7  # 0.25**7 = 6.1e-5 < 1e-4 <= 0.25**6
+    assert 0.25**7 < 1e-4 <= 0.25**6
+    assert trace_length(1.0, 1e-4, 64) == 64
+    assert trace_length(0.0, 1e-4, 64) == 1
+
+
+def test_epsilon_greedy_ties_and_exploration_flag():
+    q = torch.tensor([[1.0, 1.0, 0.0], [0.0, 2.0, 1.0], [3.0, 3.0, 3.0]])
+    tie_u = torch.tensor([[1.2, 1.9, 1.99], [1.9, 1.1, 1.5], [1.1, 1.2, 1.3]])
+    a, expl = epsilon_greedy(q, torch.tensor([False, True, False]), torch.tensor([0, 2, 0]), tie_u)
+    assert a.tolist() == [1, 2, 2]  # ties broken by tie_u; member 1 explores to action 2
+    assert expl.tolist() == [False, True, False]
+    # a random action that happens to be greedy is not exploratory (no cut)
+    a, expl = epsilon_greedy(q, torch.tensor([True, True, True]), torch.tensor([0, 1, 1]), tie_u)
+    assert expl.tolist() == [False, False, False]
+
+
+def test_act_is_independent_of_population():
+    coder = OneHotCoder([0], [4])
+    big = WatkinsQLambda(LinearQ(coder, 3, 5), 1.0, 0.5, 0.1, 0.5, torch.arange(10, 15))
+    small = WatkinsQLambda(LinearQ(coder, 3, 1), 1.0, 0.5, 0.1, 0.5, torch.tensor([12]))
+    for _ in range(300):
+        q = torch.zeros(5, 3)
+        a_big, _ = big.act(q)
+        a_small, _ = small.act(q[:1])
+        assert a_big[2] == a_small[0]
+        big.t += 1
+        small.t += 1
+    # ε = 0.5 over 300 steps explores about half the time and all actions appear
+    assert 0 < a_big.float().mean() < 2

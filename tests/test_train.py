@@ -1,0 +1,119 @@
+"""End to end: the CLI, its outputs, population equivalence, reproducibility, signals, config errors."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from introspective_dqn.monitor import METRIC_COLUMNS
+from introspective_dqn.train import train_q_lambda
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = ["logging.progress=false", "logging.tensorboard=false"]
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "introspective_dqn.train", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def read_rows(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def strip_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+
+
+def test_exact_cli_writes_metrics_and_tensorboard(tmp_path):
+    out = tmp_path / "run"
+    res = run_cli("env=cartpole", "agent=q_lambda", "qfunction=tile", "shaping=none", "seed=0",
+                  "population=4", "train.episodes=30", f"hydra.run.dir={out}")
+    assert res.returncode == 0, res.stderr
+    assert "tensorboard --logdir" in res.stdout
+    assert "mean episode length over the last 100 episodes" in res.stdout
+    rows = read_rows(out / "metrics.csv")
+    assert len(rows) == 4 * 30
+    assert set(METRIC_COLUMNS) <= set(rows[0])
+    assert {(int(r["member"]), int(r["episode"])) for r in rows} == {(m, e) for m in range(4) for e in range(30)}
+    assert {r["seed"] for r in rows} == {"0", "1", "2", "3"}
+    events = list((out / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+
+
+def test_tensorboard_keys(tmp_path, cfg_factory):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = cfg_factory("population=2", "train.episodes=40", "logging.progress=false", "logging.log_every=200")
+    train_q_lambda(cfg, str(tmp_path))
+    acc = EventAccumulator(str(tmp_path / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/td_error",
+            "charts/epsilon"} <= tags
+
+
+def test_population_member_equals_single_run(tmp_path, cfg_factory):
+    """Member k of (seed=s, population=P) is bitwise member 0 of (seed=s+k, population=1)."""
+    for shaping in ("none",):
+        big = tmp_path / f"big_{shaping}"
+        train_q_lambda(cfg_factory("seed=5", "population=4", "train.episodes=25", *QUIET), str(big))
+        rows = strip_wall(read_rows(big / "metrics.csv"))
+        for k in (0, 3):
+            one = tmp_path / f"one_{shaping}_{k}"
+            train_q_lambda(cfg_factory(f"seed={5 + k}", "population=1", "train.episodes=25", *QUIET), str(one))
+            single = strip_wall(read_rows(one / "metrics.csv"))
+            mine = [dict(r, member="0") for r in rows if r["member"] == str(k)]
+            assert mine == single
+
+
+def test_same_command_twice_gives_identical_metrics(tmp_path, cfg_factory):
+    cfg = cfg_factory("seed=1", "population=3", "train.episodes=20", *QUIET)
+    train_q_lambda(cfg, str(tmp_path / "a"))
+    train_q_lambda(cfg, str(tmp_path / "b"))
+    a, b = read_rows(tmp_path / "a" / "metrics.csv"), read_rows(tmp_path / "b" / "metrics.csv")
+    assert strip_wall(a) == strip_wall(b)
+    assert len(a) == 60
+
+
+@pytest.mark.parametrize(
+    "override,needle",
+    [
+        ("agent.lam=1.5", "agent.lam"),
+        ("agent.alpha=-0.1", "agent.alpha"),
+        ("population=0", "population"),
+        ("agent.lamda=0.3", "lamda"),
+        ("agent=nonexistent", "agent"),
+        ("shaping.capacity=0", "shaping.capacity"),
+    ],
+)
+def test_bad_config_is_one_line_and_nonzero(tmp_path, override, needle):
+    res = run_cli(override, f"hydra.run.dir={tmp_path}", *QUIET, timeout=60)
+    assert res.returncode != 0
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    assert needle in lines[0] and "Traceback" not in res.stderr
+
+
+def test_sigterm_flushes_and_exits_cleanly(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "introspective_dqn.train", "population=2",
+                             "train.episodes=100000", f"hydra.run.dir={out}", *QUIET],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    metrics = out / "metrics.csv"
+    while time.time() < deadline and (not metrics.exists() or len(read_rows(metrics)) < 20):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert "stopped early" in stdout
+    rows = read_rows(metrics)
+    assert len(rows) >= 20 and all(r["wall_time"] for r in rows)  # no half-written row
+    assert os.path.getsize(metrics) > 0
