@@ -1,0 +1,363 @@
+"""State-action potentials built from stored states (paper §3.2 eq. 4; §2.3 eq. 2).
+
+:class:`QueuePotential` is the introspective potential over the agent's
+experience queue (eq. 4):
+
+    Phi(s, a) = rho * max_{(s_i, a_i = a) in PQ} g(s, s_i, Sigma) * q_i          (eq. 4)
+
+``mode="max_product"`` is eq. 4 exactly as printed: the max runs over the
+*product* ``g * q``.  With negative q values this is still taken literally (the
+max of the products, so a far-away negative entry, whose product is close to 0,
+beats a nearby one); this is documented, not "fixed".
+``mode="nearest"`` is the reading of the §3.2 text ("look in the priority queue
+for the recorded state-action pair that is most similar to the current, using
+Equation 1. Then ..."): take the matching entry with the largest ``g`` and use
+``rho * g * q`` of that entry (ties in ``g`` go to the first entry in storage
+order).
+
+:class:`DemonstrationPotential` is the static RLfD potential of Brys et al.
+(2015, their eq. 2; this paper's eq. 2):
+``Phi(s, a) = rho * max_{(s^d, a^d = a)} g(s, s^d, Sigma)`` -- no q factor.
+
+Both are evaluated only at the queried action, as one tensor computation over
+``[P, B, C]``: entries with another action, invalid entries, and (for the demo
+potential) nothing else are masked with ``-inf`` before the max; a query with no
+matching entry (empty queue, or no entry with that action) gets ``Phi = 0``.
+They share one kernel, :func:`masked_max_potential`.
+
+Memory: the ``[P, B, C]`` intermediates are chunked over ``C`` when
+``P * B * C`` exceeds ``max_elements`` (default 2**20, i.e. 4 MiB per float32
+temporary -- measured 2-5x faster than 32 MiB chunks on CPU, because large
+temporaries are fresh page-faulted allocations and fall out of cache); the
+Python loop runs over those chunks of C only and keeps a running max
+(``"nearest"``: running argmax, earlier chunk wins ties).  Chunked and unchunked
+results agree up to float32 rounding of the GEMM (~1e-6 relative).
+
+The queue only changes between episodes, so :class:`QueuePotential` caches the
+pre-processed (whitened, transposed) keys and the per-action penalty table
+(:func:`action_penalty_table`) keyed on ``queue.version``; a per-step query is
+then ~15 small tensor ops (one GEMM, clamp, exp, threshold, one gather, one
+addcmul, one amax, plus O(P*B) bookkeeping).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from .queue import ExperienceQueue
+from .similarity import Similarity
+
+__all__ = [
+    "QueuePotential",
+    "DemonstrationPotential",
+    "masked_max_potential",
+    "action_penalty_table",
+    "DEFAULT_MAX_ELEMENTS",
+]
+
+#: Default budget for the ``[P, B, C]`` intermediates (elements per chunk).
+DEFAULT_MAX_ELEMENTS = 1 << 20
+
+Mode = Literal["max_product", "nearest"]
+_MODES = ("max_product", "nearest")
+
+
+def action_penalty_table(key_action: Tensor, key_valid: Tensor | None) -> Tensor:
+    """``[P|1, K+1, C]`` float32: 0 where entry c is valid and has action k, ``-inf`` elsewhere.
+
+    ``K`` = 1 + the largest stored action; row ``K`` is all ``-inf`` and serves
+    every query action outside ``[0, K)`` (see :func:`masked_max_potential`).
+    Built once per queue change (one host sync for ``K``).
+    """
+    valid = torch.ones_like(key_action, dtype=torch.bool) if key_valid is None else key_valid
+    K = int(torch.where(valid, key_action, -1).max()) + 1 if key_action.numel() else 0
+    ks = torch.arange(K + 1, device=key_action.device)[None, :, None]
+    match = (key_action[:, None, :] == ks) & valid[:, None, :] & (ks < K)
+    return torch.zeros(match.shape, dtype=torch.float32, device=key_action.device).masked_fill_(
+        ~match, float("-inf")
+    )
+
+
+def masked_max_potential(
+    similarity: Similarity,
+    x: Tensor,
+    keys: tuple[Tensor, ...],
+    penalty: Tensor,
+    key_weight: Tensor | None,
+    query_action: Tensor,
+    mode: Mode = "max_product",
+    max_elements: int = DEFAULT_MAX_ELEMENTS,
+) -> Tensor:
+    """Shared kernel of eqs. 2 and 4, without the ``rho`` factor.
+
+    Args:
+        similarity: the ``g`` of eq. 1.
+        x: ``[P, B, d]`` query states.
+        keys: ``similarity.prepare_keys(stored_states)`` (last dim indexes the C keys).
+        penalty: :func:`action_penalty_table` of the stored actions, ``[P|1, K+1, C]``.
+        key_weight: ``[P|1, C]`` factor of each entry (``q`` for eq. 4) or None (eq. 2).
+        query_action: ``[P, B]`` integer.
+        mode: ``"max_product"``: ``max_i g_i w_i``; ``"nearest"``: ``g_j w_j`` with
+            ``j = argmax_i g_i`` (the two coincide when ``key_weight`` is None).
+        max_elements: chunk ``C`` so that each ``[P, B, chunk]`` temporary holds at most this many.
+
+    Returns:
+        ``[P, B]``; 0 where no entry matches the queried action.
+
+    Masking is additive: the query's penalty row (0 / ``-inf`` per entry) is
+    gathered and ``g * w`` added to it (one fused ``addcmul``), then ``amax``.
+    This avoids ``torch.where`` / ``masked_fill`` with a data-dependent mask on
+    ``[P, B, C]``, which is ~10x slower than arithmetic on CPU.
+    """
+    P, B = query_action.shape
+    C = penalty.shape[-1]
+    K = penalty.shape[-2] - 1
+    neg_inf = float("-inf")
+    if C == 0 or B == 0:
+        return torch.zeros(P, B, dtype=torch.float32, device=query_action.device)
+    # rows of the penalty table: actions outside [0, K) -> row K (all -inf); -1 indexes row K too
+    a_idx = query_action.clamp(min=-1, max=K)
+    if penalty.shape[0] == 1:
+        pen_rows = penalty[0][a_idx]  # [P, B, C]
+        sel: tuple[Tensor, ...] | None = None
+    else:
+        rows = torch.arange(P, device=query_action.device)[:, None]
+        sel = (rows, a_idx)
+        pen_rows = None
+    chunk = C if P * B * C <= max_elements else max(1, max_elements // max(1, P * B))
+    nearest = mode == "nearest" and key_weight is not None
+    best: Tensor | None = None
+    best_g: Tensor | None = None
+    for start in range(0, C, chunk):  # one iteration unless C is large (see module doc)
+        stop = min(C, start + chunk)
+        whole = chunk >= C
+        ks = keys if whole else tuple(k[..., start:stop] for k in keys)
+        g = similarity.from_keys(x, ks)  # [P, B, c]
+        if pen_rows is not None:
+            pen = pen_rows if whole else pen_rows[..., start:stop].clone()
+        else:
+            assert sel is not None
+            pen = penalty[sel] if whole else penalty[..., start:stop][sel]  # fresh [P, B, c]
+        if not nearest:
+            if key_weight is None:
+                vals = pen.add_(g)
+            else:
+                vals = torch.addcmul(pen, g, key_weight[:, None, start:stop])
+            m = vals.amax(dim=-1)
+            best = m if best is None else torch.maximum(best, m)
+        else:
+            assert key_weight is not None
+            m_g, idx = pen.add_(g).max(dim=-1)
+            w = key_weight[:, start:stop].expand(P, stop - start).gather(1, idx)
+            val = m_g * w
+            if best is None or best_g is None:
+                best, best_g = val, m_g
+            else:  # strict: ties keep the earlier chunk, like a global argmax
+                better = m_g > best_g
+                best = torch.where(better, val, best)
+                best_g = torch.where(better, m_g, best_g)
+    assert best is not None
+    if nearest:
+        assert best_g is not None
+        return torch.where(best_g == neg_inf, 0.0, best)
+    return torch.where(best == neg_inf, 0.0, best)
+
+
+def _check_query(name: str, obs: Tensor, action: Tensor, P: int | None, d: int) -> None:
+    if (
+        not isinstance(obs, Tensor)
+        or obs.dim() != 3
+        or obs.shape[-1] != d
+        or (P is not None and obs.shape[0] != P)
+    ):
+        want = f"[P={P}, B, d={d}]" if P is not None else f"[P, B, d={d}]"
+        raise ValueError(
+            f"{name}: obs must have shape {want}, got {getattr(obs, 'shape', type(obs).__name__)}"
+        )
+    if not isinstance(action, Tensor) or tuple(action.shape) != tuple(obs.shape[:2]):
+        raise ValueError(
+            f"{name}: action must have shape {tuple(obs.shape[:2])}, got {getattr(action, 'shape', type(action).__name__)}"
+        )
+    if action.dtype == torch.bool or action.is_floating_point() or action.is_complex():
+        raise ValueError(f"{name}: action must be an integer tensor, got {action.dtype}")
+
+
+def _apply_rho(phi: Tensor, rho: float | Tensor) -> Tensor:
+    if isinstance(rho, Tensor):
+        return phi * rho.to(device=phi.device, dtype=phi.dtype)[:, None]
+    return phi if rho == 1.0 else phi * rho
+
+
+def _check_rho(name: str, rho: float | Tensor, P: int | None) -> float | Tensor:
+    if isinstance(rho, Tensor):
+        if rho.dim() != 1 or (P is not None and rho.shape[0] != P) or not rho.is_floating_point():
+            raise ValueError(
+                f"{name}: rho must be a float or a float [P={P}] tensor, got {rho.dtype} {tuple(rho.shape)}"
+            )
+        return rho
+    if isinstance(rho, bool) or not isinstance(rho, int | float):
+        raise ValueError(f"{name}: rho must be a float or a [P] tensor, got {type(rho).__name__}")
+    return float(rho)
+
+
+class QueuePotential:
+    """Eq. (4): ``Phi(s, a) = rho * max_{(s_i, a)} g(s, s_i) q_i`` over an :class:`ExperienceQueue`.
+
+    Args:
+        queue: the population's experience queue (read, never modified).
+        similarity: ``g`` (e.g. :class:`~introspective_dqn.similarity.GaussianSimilarity`).
+        rho: scaling ``rho`` (paper: 0.2 on CartPole); a float or a ``[P]`` tensor.
+            It is a plain attribute and may be changed at any time (schedules).
+        mode: ``"max_product"`` (eq. 4 as printed) or ``"nearest"`` (§3.2 text).
+        max_elements: chunking budget, see the module docstring.
+
+    This is a plain object, not an ``nn.Module``: it owns no state (the queue
+    holds it), so it never duplicates the queue in a checkpoint.
+    """
+
+    def __init__(
+        self,
+        queue: ExperienceQueue,
+        similarity: Similarity,
+        rho: float | Tensor = 1.0,
+        mode: Mode = "max_product",
+        max_elements: int = DEFAULT_MAX_ELEMENTS,
+    ) -> None:
+        if not isinstance(queue, ExperienceQueue):
+            raise ValueError(
+                f"QueuePotential: queue must be an ExperienceQueue, got {type(queue).__name__}"
+            )
+        if mode not in _MODES:
+            raise ValueError(f"QueuePotential: mode must be one of {_MODES}, got {mode!r}")
+        if max_elements < 1:
+            raise ValueError(f"QueuePotential: max_elements must be >= 1, got {max_elements}")
+        self.queue = queue
+        self.similarity = similarity
+        self.mode: Mode = mode
+        self.max_elements = int(max_elements)
+        self.rho = rho
+        self._cache_key: tuple | None = None
+        self._keys: tuple[Tensor, ...] = ()
+        self._penalty: Tensor | None = None
+
+    @property
+    def rho(self) -> float | Tensor:
+        return self._rho
+
+    @rho.setter
+    def rho(self, value: float | Tensor) -> None:
+        self._rho = _check_rho("QueuePotential", value, self.queue.population)
+
+    def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
+        q = self.queue
+        key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
+        if key != self._cache_key or self._penalty is None:
+            with torch.no_grad():
+                self._keys = self.similarity.prepare_keys(q.obs)
+                self._penalty = action_penalty_table(q.action, q.valid)
+            self._cache_key = key
+        return self._keys, self._penalty
+
+    @torch.no_grad()
+    def phi(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``Phi(obs [P,B,d], action [P,B]) -> [P,B]`` (float32)."""
+        _check_query("QueuePotential.phi", obs, action, self.queue.population, self.queue.obs_dim)
+        keys, penalty = self._prepared()
+        out = masked_max_potential(
+            self.similarity, obs, keys, penalty, self.queue.q, action, self.mode, self.max_elements
+        )
+        return _apply_rho(out, self._rho)
+
+    __call__ = phi
+    forward = phi
+
+
+class DemonstrationPotential(nn.Module):
+    """RLfD's static potential (Brys et al. 2015, eq. 2): ``rho * max_{(s^d, a)} g(s, s^d)``.
+
+    Args:
+        obs: demonstration states ``[N, d]`` (shared by every member, broadcast,
+            never copied) or ``[P, N, d]`` (one demo set per member).
+        action: ``[N]`` or ``[P, N]`` integer demonstrated actions.
+        similarity: ``g``.
+        rho: scaling (float or ``[P]`` tensor; Brys et al. use none, i.e. 1).
+        max_elements: chunking budget, see the module docstring.
+
+    ``phi(obs [P,B,d], action [P,B]) -> [P,B]``, 0 where no demo has that action.
+    """
+
+    def __init__(
+        self,
+        obs: Tensor,
+        action: Tensor,
+        similarity: Similarity,
+        rho: float | Tensor = 1.0,
+        max_elements: int = DEFAULT_MAX_ELEMENTS,
+    ) -> None:
+        super().__init__()
+        obs = torch.as_tensor(obs)
+        action = torch.as_tensor(action)
+        if obs.dim() not in (2, 3) or obs.shape[-2] == 0:
+            raise ValueError(
+                f"DemonstrationPotential: obs must be [N, d] or [P, N, d] with N >= 1, got {tuple(obs.shape)}"
+            )
+        if tuple(action.shape) != tuple(obs.shape[:-1]):
+            raise ValueError(
+                f"DemonstrationPotential: action must have shape {tuple(obs.shape[:-1])}, got {tuple(action.shape)}"
+            )
+        if action.dtype == torch.bool or action.is_floating_point():
+            raise ValueError(f"DemonstrationPotential: action must be integer, got {action.dtype}")
+        if not bool(torch.isfinite(obs).all()):
+            raise ValueError("DemonstrationPotential: obs must be finite")
+        if obs.dim() == 2:
+            obs, action = obs[None], action[None]
+        self.population: int | None = None if obs.shape[0] == 1 else int(obs.shape[0])
+        self.obs_dim = int(obs.shape[-1])
+        self.similarity = similarity
+        self.max_elements = int(max_elements)
+        self.register_buffer("obs", obs.to(torch.float32).contiguous())
+        self.register_buffer("action", action.to(torch.long).contiguous())
+        self.rho = rho
+        self._cache_key: tuple | None = None
+        self._keys: tuple[Tensor, ...] = ()
+        self._penalty: Tensor | None = None
+
+    @classmethod
+    def from_demos(
+        cls, demos, similarity: Similarity, rho: float | Tensor = 1.0, **kw
+    ) -> DemonstrationPotential:
+        """Build from a :class:`~introspective_dqn.demos.Demonstrations`."""
+        return cls(demos.obs, demos.action, similarity, rho=rho, **kw)
+
+    @property
+    def rho(self) -> float | Tensor:
+        return self._rho
+
+    @rho.setter
+    def rho(self, value: float | Tensor) -> None:
+        self._rho = _check_rho("DemonstrationPotential", value, self.population)
+
+    def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
+        key = (self.obs.data_ptr(), self.obs.device, id(self.similarity))
+        if key != self._cache_key or self._penalty is None:
+            with torch.no_grad():
+                self._keys = self.similarity.prepare_keys(self.obs)
+                self._penalty = action_penalty_table(self.action, None)
+            self._cache_key = key
+        return self._keys, self._penalty
+
+    @torch.no_grad()
+    def phi(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``Phi(obs [P,B,d], action [P,B]) -> [P,B]`` (float32)."""
+        _check_query("DemonstrationPotential.phi", obs, action, self.population, self.obs_dim)
+        keys, penalty = self._prepared()
+        out = masked_max_potential(
+            self.similarity, obs, keys, penalty, None, action, "max_product", self.max_elements
+        )
+        return _apply_rho(out, self._rho)
+
+    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
+        return self.phi(obs, action)

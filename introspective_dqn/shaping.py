@@ -1,0 +1,208 @@
+"""Potential-based shaping reward and the per-episode experience recorder.
+
+Shaping (paper §2.2, Alg. 1 line 13):
+
+    F(s, a, s', a') = gamma * Phi(s', a') - Phi(s, a)
+
+the state-action form of potential-based shaping (Ng, Harada & Russell 1999 for
+state potentials; Wiewiora, Cottrell & Elkan 2003 for state-action potentials,
+"look-ahead advice"), which stays policy-invariant when the potential changes
+between episodes (dynamic PBRS, Devlin & Kudenko 2012; Harutyunyan et al. 2015).
+The potential of a terminal state is 0, so on termination ``F = -Phi(s, a)``;
+a time-limit *truncation* is not terminal and keeps ``gamma * Phi(s', a')``.
+
+:class:`IntrospectionRecorder` implements Alg. 1's experience list ``SC``
+(line 14) and the end-of-episode Monte Carlo estimation and FILTER (lines
+18-22) for a whole population at once.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .queue import SOURCE_AGENT, ExperienceQueue
+from .returns import lengths_to_mask, monte_carlo_returns
+
+__all__ = ["shaping_reward", "IntrospectionRecorder"]
+
+
+def shaping_reward(
+    phi: Tensor, phi_next: Tensor, gamma: float | Tensor, terminated: Tensor
+) -> Tensor:
+    """``F = gamma * Phi(s', a') * (1 - terminated) - Phi(s, a)`` (Alg. 1 line 13).
+
+    Args:
+        phi: ``Phi(s_t, a_t)``, any shape (e.g. ``[P]``).
+        phi_next: ``Phi(s_{t+1}, a_{t+1})``, same shape.
+        gamma: discount (float or tensor broadcastable to ``phi``).
+        terminated: bool, same shape; True where ``s_{t+1}`` is terminal
+            (potential 0).  Do **not** pass truncation here: a time-limit end is
+            not terminal and keeps ``gamma * Phi(s_{t+1}, a_{t+1})``.
+    """
+    if phi.shape != phi_next.shape or phi.shape != terminated.shape:
+        raise ValueError(
+            f"shaping_reward: phi {tuple(phi.shape)}, phi_next {tuple(phi_next.shape)} and "
+            f"terminated {tuple(terminated.shape)} must have the same shape"
+        )
+    if terminated.dtype != torch.bool:
+        raise ValueError(
+            f"shaping_reward: terminated must be a bool tensor, got {terminated.dtype}"
+        )
+    nxt = torch.where(terminated, torch.zeros_like(phi_next), phi_next)
+    return gamma * nxt - phi
+
+
+class IntrospectionRecorder(nn.Module):
+    """Per-member episode memory ``SC`` feeding an :class:`ExperienceQueue` (Alg. 1 l. 14, 18-22).
+
+    Args:
+        queue: the population queue episodes are offered to (not a submodule:
+            this module's ``state_dict`` holds only the current partial episodes).
+        gamma: discount of the Monte Carlo estimate (eq. 3).
+        max_len: initial buffer length ``T_max`` (the env's step cap); buffers
+            double automatically if an episode gets longer.
+        obs_dim: state dimension (defaults to ``queue.obs_dim``).
+
+    Use: every environment step call :meth:`record` with the step's
+    ``(s_t, a_t, r_t)`` of the members that acted, then :meth:`end_episodes`
+    with the members whose episode just ended; their episodes are Monte-Carlo
+    estimated (no bootstrap, eq. 3) and offered to the queue in one batched
+    ``queue.insert`` (source 0), then those members are cleared.
+    """
+
+    obs: Tensor
+    action: Tensor
+    reward: Tensor
+    length: Tensor
+
+    def __init__(
+        self, queue: ExperienceQueue, gamma: float, max_len: int, obs_dim: int | None = None
+    ) -> None:
+        super().__init__()
+        if obs_dim is None:
+            obs_dim = queue.obs_dim
+        if obs_dim != queue.obs_dim:
+            raise ValueError(
+                f"IntrospectionRecorder: obs_dim {obs_dim} != queue.obs_dim {queue.obs_dim}"
+            )
+        if isinstance(max_len, bool) or not isinstance(max_len, int) or max_len < 1:
+            raise ValueError(
+                f"IntrospectionRecorder: max_len must be a positive int, got {max_len!r}"
+            )
+        if not 0.0 <= float(gamma) <= 1.0:
+            raise ValueError(f"IntrospectionRecorder: gamma must lie in [0, 1], got {gamma!r}")
+        object.__setattr__(self, "queue", queue)  # plain reference, not a submodule
+        self.gamma = float(gamma)
+        self.obs_dim = obs_dim
+        P, dev = queue.population, queue.device
+        self.population = P
+        self.register_buffer(
+            "obs", torch.zeros(P, max_len, obs_dim, dtype=torch.float32, device=dev)
+        )
+        self.register_buffer("action", torch.zeros(P, max_len, dtype=torch.long, device=dev))
+        self.register_buffer("reward", torch.zeros(P, max_len, dtype=torch.float32, device=dev))
+        self.register_buffer("length", torch.zeros(P, dtype=torch.long, device=dev))
+        self._rows = torch.arange(P, device=dev)
+        # Python-side upper bound on max(length): lets record() skip a device sync.
+        self._len_bound = 0
+
+    @property
+    def max_len(self) -> int:
+        return self.obs.shape[1]
+
+    def _grow(self, new_len: int) -> None:
+        P, T = self.population, self.max_len
+        for name in ("obs", "action", "reward"):
+            old = getattr(self, name)
+            new = old.new_zeros((P, new_len, *old.shape[2:]))
+            new[:, :T] = old
+            setattr(self, name, new)
+
+    @torch.no_grad()
+    def record(
+        self, obs: Tensor, action: Tensor, reward: Tensor, active: Tensor | None = None
+    ) -> None:
+        """Append ``(s_t [P,d], a_t [P], r_t [P])`` to the episodes of the ``active [P]`` members."""
+        P, d = self.population, self.obs_dim
+        if tuple(obs.shape) != (P, d):
+            raise ValueError(
+                f"IntrospectionRecorder.record: obs must have shape [P={P}, d={d}], got {tuple(obs.shape)}"
+            )
+        if tuple(action.shape) != (P,) or tuple(reward.shape) != (P,):
+            raise ValueError(
+                f"IntrospectionRecorder.record: action and reward must have shape [P={P}], "
+                f"got {tuple(action.shape)} and {tuple(reward.shape)}"
+            )
+        if active is not None and (tuple(active.shape) != (P,) or active.dtype != torch.bool):
+            raise ValueError(f"IntrospectionRecorder.record: active must be a bool tensor [P={P}]")
+        self._len_bound += 1
+        if self._len_bound > self.max_len:
+            self._len_bound = int(self.length.max()) + 1
+            if self._len_bound > self.max_len:
+                self._grow(2 * self.max_len)
+        dev = self.length.device
+        pos = self.length  # next free slot; < max_len for every member (checked above)
+        # Inactive members also get written at their next free slot: that slot
+        # lies beyond their episode, so it is ignored and overwritten later.
+        self.obs[self._rows, pos] = obs.to(device=dev, dtype=torch.float32)
+        self.action[self._rows, pos] = action.to(device=dev, dtype=torch.long)
+        self.reward[self._rows, pos] = reward.to(device=dev, dtype=torch.float32)
+        if active is None:
+            self.length.add_(1)
+        else:
+            self.length.add_(active.to(dev))
+
+    @torch.no_grad()
+    def end_episodes(self, done: Tensor) -> None:
+        """Estimate (eq. 3) and FILTER (Alg. 2) the episodes of the ``done [P]`` members, then clear them.
+
+        One ``queue.insert`` call for all finished members; members that are
+        not done (and padding past each episode's end) are masked out.
+        """
+        P = self.population
+        if tuple(done.shape) != (P,) or done.dtype != torch.bool:
+            raise ValueError(
+                f"IntrospectionRecorder.end_episodes: done must be a bool tensor [P={P}]"
+            )
+        done = done.to(self.length.device)
+        lengths = torch.where(done, self.length, 0)
+        remaining = torch.where(done, 0, self.length)
+        # one host sync for both: the longest finished episode, and the new length bound
+        T, self._len_bound = (
+            int(v) for v in torch.stack([lengths.max(), remaining.max()]).tolist()
+        )
+        if T > 0:
+            q = monte_carlo_returns(self.reward[:, :T], self.gamma, lengths=lengths)
+            mask = lengths_to_mask(lengths, T)
+            self.queue.insert(
+                self.obs[:, :T], self.action[:, :T], q, mask=mask, source=SOURCE_AGENT
+            )
+        self.length.copy_(remaining)
+
+    @torch.no_grad()
+    def reset(self, members: Tensor | None = None) -> None:
+        """Drop the partial episodes (all members, or where the ``[P]`` bool mask is True) without offering them."""
+        if members is None:
+            self.length.zero_()
+            self._len_bound = 0
+        else:
+            self.length.masked_fill_(members.to(self.length.device), 0)
+
+    def _apply(self, fn, recurse=True):  # keep the cached row index on the buffers' device
+        out = super()._apply(fn, recurse)
+        self._rows = torch.arange(self.population, device=self.length.device)
+        return out
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[override]
+        key = prefix + "obs"
+        if key in state_dict and state_dict[key].shape[1] != self.max_len:
+            self._grow_to_exact(state_dict[key].shape[1])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._len_bound = self.max_len  # unknown after a load: force one real check
+
+    def _grow_to_exact(self, new_len: int) -> None:
+        P = self.population
+        for name in ("obs", "action", "reward"):
+            old = getattr(self, name)
+            setattr(self, name, old.new_zeros((P, new_len, *old.shape[2:])))

@@ -1,0 +1,197 @@
+"""State similarities used by the potentials (paper §2.3 eq. 1, §3.2).
+
+The paper (after Brys et al. 2015) compares a state ``s`` with a stored state
+``s^d`` by the unnormalised Gaussian
+
+    g(s, s^d, Sigma) = exp(-1/2 (s - s^d)^T Sigma^-1 (s - s^d))         (eq. 1)
+
+:class:`GaussianSimilarity` implements it batched over the population:
+``g(x [P,B,d], y [P,C,d]) -> [P,B,C]``.  Note the *inverse* covariance
+``Sigma^-1`` (a public RLfD implementation multiplies by ``Sigma``, which makes
+wide kernels narrow and vice versa).
+
+Base protocol (:class:`Similarity`): a similarity maps ``x [P,B,d]`` and keys
+``y [P,C,d]`` (or ``[1,C,d]`` / ``[C,d]``, shared by every member) to
+``[P,B,C]`` values in ``[0, 1]``.  It is split in two steps so that potentials
+can pre-process their (rarely changing) keys once:
+
+* ``prepare_keys(y)`` -> a tuple of tensors whose *last* dim indexes the ``C``
+  keys (e.g. whitened keys transposed to ``[P,d,C]`` and their norms ``[P,C]``),
+  so that callers can slice it into chunks of keys with
+  ``tuple(k[..., a:b] for k in keys)``;
+* ``from_keys(x, keys)`` -> ``[P,B,C]``.
+
+``forward(x, y) == from_keys(x, prepare_keys(y))``.  An embedding-space or
+tile-overlap similarity only has to implement these two methods.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["Similarity", "GaussianSimilarity"]
+
+#: Exponents below this give g = 0 exactly (avoids float32 denormals, see GaussianSimilarity).
+_UNDERFLOW = -80.0
+#: Threshold just above exp(_UNDERFLOW) in float32: g <= this becomes 0.
+_G_MIN = 1.9e-35
+
+
+def _check_pair(name: str, x: Tensor, y: Tensor) -> None:
+    if not isinstance(x, Tensor) or x.dim() != 3:
+        raise ValueError(
+            f"{name}: x must have shape [P, B, d], got {getattr(x, 'shape', type(x).__name__)}"
+        )
+    if not isinstance(y, Tensor) or y.dim() not in (2, 3):
+        raise ValueError(
+            f"{name}: y must have shape [P, C, d] or [C, d], got {getattr(y, 'shape', type(y).__name__)}"
+        )
+    if y.shape[-1] != x.shape[-1]:
+        raise ValueError(f"{name}: x has d={x.shape[-1]} but y has d={y.shape[-1]}")
+    if y.dim() == 3 and y.shape[0] not in (1, x.shape[0]):
+        raise ValueError(
+            f"{name}: y has population {y.shape[0]}, x has {x.shape[0]} (need equal or 1)"
+        )
+
+
+class Similarity(nn.Module):
+    """Base class: ``similarity(x [P,B,d], y [P,C,d] | [1,C,d] | [C,d]) -> [P,B,C]``.
+
+    Subclasses implement :meth:`prepare_keys` and :meth:`from_keys`.  Keys with a
+    leading population size of 1 (or none) are shared by all members and must be
+    broadcast, never copied P times.
+    """
+
+    def prepare_keys(self, y: Tensor) -> tuple[Tensor, ...]:  # pragma: no cover - interface
+        """Pre-process keys ``[P|1, C, d]``; every returned tensor has ``C`` on its last dim."""
+        raise NotImplementedError
+
+    def from_keys(
+        self, x: Tensor, keys: tuple[Tensor, ...]
+    ) -> Tensor:  # pragma: no cover - interface
+        """Similarities ``[P, B, C]`` of queries ``x [P, B, d]`` to prepared keys."""
+        raise NotImplementedError
+
+    def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        _check_pair(type(self).__name__, x, y)
+        return self.from_keys(x, self.prepare_keys(y))
+
+    def g(self, x: Tensor, y: Tensor) -> Tensor:
+        """Alias of ``forward`` (the paper's ``g``)."""
+        return self(x, y)
+
+
+class GaussianSimilarity(Similarity):
+    """Eq. (1): ``exp(-1/2 (x-y)^T Sigma^-1 (x-y))`` for all pairs of a batch.
+
+    Give exactly one of:
+
+    Args:
+        sigma: per-dimension standard deviation (a positive scalar or a ``[d]``
+            vector), i.e. ``Sigma = diag(sigma^2)``.
+        cov: a full symmetric positive-definite ``[d, d]`` covariance ``Sigma``.
+
+    Both sides are whitened (``x / sigma``, or ``x @ L^-T`` with ``Sigma = L L^T``,
+    so that ``|W x - W y|^2 = (x-y)^T Sigma^-1 (x-y)``); the exponent
+    ``-1/2 |x_w - y_w|^2 = x_w.y_w - |x_w|^2/2 - |y_w|^2/2`` is then ONE batched
+    GEMM of augmented vectors ``[x_w, -|x_w|^2/2, 1] . [y_w, 1, -|y_w|^2/2]``
+    against keys pre-stored transposed (``[P, d+2, C]``, several times faster
+    than ``[P, C, d]`` for B = 1), clamped at ``<= 0`` (distance ``>= 0``).
+
+    Underflow: ``g`` below ``e^-80 ~ 1.8e-35`` is set to exactly 0 (the exponent
+    is clamped at -80 before the exp and the result thresholded).  Without this,
+    far-away keys produce float32 *denormals*, which make exp and every later op
+    10-100x slower on x86 CPUs; the change to any potential is below
+    ``2e-35 * |q|``.
+
+    The whitening is fixed at construction (buffers); build a new instance to
+    change the bandwidth.
+    """
+
+    def __init__(self, sigma: float | Tensor | None = None, cov: Tensor | None = None) -> None:
+        super().__init__()
+        if (sigma is None) == (cov is None):
+            raise ValueError(
+                "GaussianSimilarity: give exactly one of sigma (std per dimension) or cov (full covariance)"
+            )
+        self.full = cov is not None
+        if sigma is not None:
+            s = torch.as_tensor(sigma, dtype=torch.float64)
+            if s.dim() > 1 or s.numel() == 0:
+                raise ValueError(
+                    f"GaussianSimilarity: sigma must be a scalar or a [d] vector, got shape {tuple(s.shape)}"
+                )
+            if not bool(torch.isfinite(s).all()):
+                raise ValueError(f"GaussianSimilarity: sigma must be finite, got {s.tolist()}")
+            if not bool((s > 0).all()):
+                raise ValueError(f"GaussianSimilarity: sigma must be > 0, got {s.tolist()}")
+            self.obs_dim: int | None = None if s.dim() == 0 else int(s.shape[0])
+            self.register_buffer("inv_sigma", (1.0 / s).to(torch.float32))
+            self.register_buffer("whiten", None)
+            precision = None if self.obs_dim is None else torch.diag(1.0 / s**2).to(torch.float32)
+        else:
+            c = torch.as_tensor(cov, dtype=torch.float64)
+            if c.dim() != 2 or c.shape[0] != c.shape[1] or c.shape[0] == 0:
+                raise ValueError(
+                    f"GaussianSimilarity: cov must be a square [d, d] matrix, got shape {tuple(c.shape)}"
+                )
+            if not bool(torch.isfinite(c).all()):
+                raise ValueError("GaussianSimilarity: cov must be finite")
+            if not torch.allclose(c, c.T, rtol=1e-6, atol=1e-10):
+                raise ValueError("GaussianSimilarity: cov must be symmetric")
+            L, info = torch.linalg.cholesky_ex(c)
+            if int(info) != 0:
+                raise ValueError("GaussianSimilarity: cov must be positive definite")
+            eye = torch.eye(c.shape[0], dtype=torch.float64)
+            # W = L^-1 so that |W v|^2 = v^T Sigma^-1 v; row vectors: x @ W^T.
+            w = torch.linalg.solve_triangular(L, eye, upper=False)
+            self.obs_dim = int(c.shape[0])
+            self.register_buffer("inv_sigma", None)
+            self.register_buffer("whiten", w.T.contiguous().to(torch.float32))
+            precision = torch.cholesky_inverse(L).to(torch.float32)
+        #: ``Sigma^-1`` (for inspection; None for a scalar sigma, where it is I / sigma^2).
+        self.register_buffer("precision", precision)
+
+    def extra_repr(self) -> str:
+        return f"full={self.full}, obs_dim={self.obs_dim}"
+
+    def whiten_(self, v: Tensor) -> Tensor:
+        """Map states to the space where eq. (1) is ``exp(-|a-b|^2 / 2)``."""
+        if self.obs_dim is not None and v.shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"GaussianSimilarity: expected states of dim {self.obs_dim}, got {v.shape[-1]}"
+            )
+        v = v.to(torch.float32)
+        # .to() is a no-op when the buffers already live on v's device
+        if self.whiten is not None:
+            return v @ self.whiten.to(v.device)
+        return v * self.inv_sigma.to(v.device)
+
+    def prepare_keys(self, y: Tensor) -> tuple[Tensor]:
+        """Augmented whitened keys, transposed: ``([P|1, d+2, C],)`` rows ``[y_w; 1; -|y_w|^2/2]``."""
+        if y.dim() == 2:
+            y = y[None]
+        yw = self.whiten_(y)
+        aug = torch.cat(
+            [yw, torch.ones_like(yw[..., :1]), -0.5 * (yw * yw).sum(-1, keepdim=True)], dim=-1
+        )
+        return (aug.transpose(1, 2).contiguous(),)
+
+    def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
+        keysT = keys[0]
+        xw = self.whiten_(x)
+        P, B, d = xw.shape
+        x_aug = torch.cat(
+            [xw, -0.5 * (xw * xw).sum(-1, keepdim=True), torch.ones_like(xw[..., :1])], dim=-1
+        )
+        if keysT.shape[0] == 1 and P != 1:
+            # shared keys: one [P*B, d+2] x [d+2, C] GEMM, no P-fold copy of the keys
+            expo = (x_aug.reshape(P * B, d + 2) @ keysT[0]).view(P, B, -1)
+        else:
+            expo = torch.bmm(x_aug, keysT)
+        if expo.requires_grad:  # out-of-place path for autograd (e.g. learned embeddings)
+            g = torch.exp(torch.clamp(expo, min=_UNDERFLOW, max=0.0))
+            return torch.where(expo > _UNDERFLOW, g, 0.0)
+        g = expo.clamp_(min=_UNDERFLOW, max=0.0).exp_()
+        return torch.nn.functional.threshold_(g, _G_MIN, 0.0)

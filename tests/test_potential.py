@@ -1,0 +1,172 @@
+"""QueuePotential (eq. 4) and DemonstrationPotential (Brys et al. eq. 2) vs numpy brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from introspective_dqn.potential import DemonstrationPotential, QueuePotential
+from introspective_dqn.queue import ExperienceQueue
+from introspective_dqn.similarity import GaussianSimilarity
+
+SIGMA = np.array([0.8, 1.5, 0.6])
+
+
+def g_np(s, t):
+    v = (np.asarray(s, dtype=np.float64) - np.asarray(t, dtype=np.float64)) / SIGMA
+    return float(np.exp(-0.5 * v @ v))
+
+
+def brute_queue(queue: ExperienceQueue, obs, action, rho, mode):
+    P, B = action.shape
+    out = np.zeros((P, B))
+    for p in range(P):
+        eo, ea, eq, _ = (t.numpy() for t in queue.entries(p))
+        r = rho[p] if np.ndim(rho) else rho
+        for b in range(B):
+            cands = [
+                (g_np(obs[p, b], eo[i]), float(eq[i]))
+                for i in range(len(ea))
+                if ea[i] == action[p, b]
+            ]
+            if not cands:
+                continue
+            if mode == "max_product":
+                out[p, b] = r * max(g * q for g, q in cands)
+            else:
+                g, q = max(cands, key=lambda c: c[0])  # first max, like storage-order argmax
+                out[p, b] = r * g * q
+    return out
+
+
+def brute_demo(dobs, dact, obs, action, rho):
+    P, B = action.shape
+    out = np.zeros((P, B))
+    for p in range(P):
+        do = dobs if dobs.ndim == 2 else dobs[p]
+        da = dact if dact.ndim == 1 else dact[p]
+        for b in range(B):
+            gs = [g_np(obs[p, b], do[i]) for i in range(len(da)) if da[i] == action[p, b]]
+            out[p, b] = rho * max(gs) if gs else 0.0
+    return out
+
+
+def filled_queue(P=3, C=12, n=(12, 5, 0), seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    queue = ExperienceQueue(C, 3, population=P)
+    N = max(n)
+    obs = torch.randn(P, N, 3, generator=gen)
+    action = torch.randint(0, 3, (P, N), generator=gen)
+    q = torch.randn(P, N, generator=gen) * 5  # mixed signs
+    mask = torch.arange(N)[None] < torch.tensor(n)[:, None]
+    queue.insert(obs, action, q, mask=mask)
+    return queue
+
+
+@pytest.mark.parametrize("mode", ["max_product", "nearest"])
+@pytest.mark.parametrize("max_elements", [1 << 20, 7])
+def test_queue_potential_matches_bruteforce(mode, max_elements):
+    queue = filled_queue()
+    assert queue.size.tolist() == [12, 5, 0]
+    pot = QueuePotential(
+        queue,
+        GaussianSimilarity(sigma=torch.tensor(SIGMA)),
+        rho=0.2,
+        mode=mode,
+        max_elements=max_elements,
+    )
+    gen = torch.Generator().manual_seed(1)
+    obs = torch.randn(3, 6, 3, generator=gen)
+    action = torch.randint(0, 4, (3, 6), generator=gen)  # action 3 never stored
+    got = pot.phi(obs, action)
+    want = brute_queue(queue, obs.numpy(), action.numpy(), 0.2, mode)
+    assert got.shape == (3, 6)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-4, atol=1e-6)
+    assert (got[2] == 0).all()  # empty member
+    assert (got[action == 3] == 0).all()  # no matching action
+    np.testing.assert_allclose(pot(obs, action).numpy(), got.numpy())
+
+
+def test_negative_q_is_literal_max_of_products():
+    # near entry q=-10 (g~1), far entry q=-1 (g~0): the literal max picks the far one (~0)
+    queue = ExperienceQueue(4, 3)
+    obs = torch.tensor([[[0.0, 0.0, 0.0], [5.0, 5.0, 5.0]]])
+    queue.insert(obs, torch.zeros(1, 2, dtype=torch.long), torch.tensor([[-10.0, -1.0]]))
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    x, a = torch.zeros(1, 1, 3), torch.zeros(1, 1, dtype=torch.long)
+    far = g_np([0, 0, 0], [5, 5, 5]) * -1.0
+    np.testing.assert_allclose(
+        QueuePotential(queue, sim, 1.0).phi(x, a).item(), far, rtol=1e-4, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        QueuePotential(queue, sim, 1.0, mode="nearest").phi(x, a).item(), -10.0, rtol=1e-5
+    )
+
+
+def test_rho_runtime_float_and_tensor():
+    queue = filled_queue()
+    pot = QueuePotential(queue, GaussianSimilarity(sigma=torch.tensor(SIGMA)), rho=1.0)
+    obs, action = torch.randn(3, 4, 3), torch.randint(0, 3, (3, 4))
+    base = pot.phi(obs, action)
+    pot.rho = 0.5
+    np.testing.assert_allclose(pot.phi(obs, action).numpy(), 0.5 * base.numpy(), rtol=1e-6)
+    pot.rho = torch.tensor([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(
+        pot.phi(obs, action).numpy(), base.numpy() * np.array([[1.0], [2.0], [3.0]]), rtol=1e-6
+    )
+    with pytest.raises(ValueError, match="rho"):
+        pot.rho = torch.ones(2)
+
+
+def test_cache_follows_queue_changes():
+    queue = ExperienceQueue(5, 3)
+    pot = QueuePotential(queue, GaussianSimilarity(sigma=1.0), rho=1.0)
+    x, a = torch.zeros(1, 1, 3), torch.zeros(1, 1, dtype=torch.long)
+    assert pot.phi(x, a).item() == 0.0
+    queue.insert(torch.zeros(1, 1, 3), torch.zeros(1, 1, dtype=torch.long), torch.tensor([[2.0]]))
+    assert pot.phi(x, a).item() == pytest.approx(2.0)
+    queue.clear()
+    assert pot.phi(x, a).item() == 0.0
+
+
+def test_query_errors():
+    pot = QueuePotential(filled_queue(), GaussianSimilarity(sigma=1.0))
+    with pytest.raises(ValueError, match="obs must have shape"):
+        pot.phi(torch.zeros(2, 1, 3), torch.zeros(2, 1, dtype=torch.long))
+    with pytest.raises(ValueError, match="action must have shape"):
+        pot.phi(torch.zeros(3, 1, 3), torch.zeros(3, 2, dtype=torch.long))
+    with pytest.raises(ValueError, match="integer"):
+        pot.phi(torch.zeros(3, 1, 3), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="mode"):
+        QueuePotential(filled_queue(), GaussianSimilarity(sigma=1.0), mode="min")
+
+
+@pytest.mark.parametrize("max_elements", [1 << 20, 5])
+def test_demonstration_potential_shared_and_per_member(max_elements):
+    rng = np.random.default_rng(4)
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    dobs = rng.normal(size=(9, 3)).astype(np.float32)
+    dact = rng.integers(0, 2, size=9)
+    obs = rng.normal(size=(4, 5, 3)).astype(np.float32)
+    action = rng.integers(0, 3, size=(4, 5))  # action 2 never demonstrated
+    pot = DemonstrationPotential(
+        torch.from_numpy(dobs), torch.from_numpy(dact), sim, rho=0.7, max_elements=max_elements
+    )
+    assert pot.obs.shape == (1, 9, 3)  # broadcast, not copied P times
+    got = pot.phi(torch.from_numpy(obs), torch.from_numpy(action))
+    np.testing.assert_allclose(
+        got.numpy(), brute_demo(dobs, dact, obs, action, 0.7), rtol=1e-4, atol=1e-6
+    )
+    assert (got.numpy()[action == 2] == 0).all()
+    pobs = rng.normal(size=(4, 9, 3)).astype(np.float32)
+    pact = rng.integers(0, 2, size=(4, 9))
+    pot_p = DemonstrationPotential(
+        torch.from_numpy(pobs), torch.from_numpy(pact), sim, max_elements=max_elements
+    )
+    got_p = pot_p(torch.from_numpy(obs), torch.from_numpy(action))
+    np.testing.assert_allclose(
+        got_p.numpy(), brute_demo(pobs, pact, obs, action, 1.0), rtol=1e-4, atol=1e-6
+    )
+    with pytest.raises(ValueError, match="P=4"):
+        pot_p(torch.zeros(2, 1, 3), torch.zeros(2, 1, dtype=torch.long))
