@@ -40,9 +40,13 @@ class CartPoleConfig:
     #: observation box the tile coder maps (x, ẋ, θ, θ̇); values outside are clipped
     tile_low: list[float] = field(default_factory=lambda: [-2.4, -3.0, -0.2095, -3.5])
     tile_high: list[float] = field(default_factory=lambda: [2.4, 3.0, 0.2095, 3.5])
+    #: default per-dimension σ of the raw-state Gaussian (eq. 1): one tile width,
+    #: (tile_high − tile_low) / 10
+    sigma: list[float] = field(default_factory=lambda: [0.48, 0.6, 0.0419, 0.7])
 
     def __post_init__(self):
         _check(self.max_steps >= 1, f"env.max_steps must be >= 1, got {self.max_steps}")
+        _check(len(self.sigma) == 4 and all(s > 0 for s in self.sigma), f"env.sigma needs 4 values > 0, got {self.sigma}")
         _check(len(self.tile_low) == 4 and len(self.tile_high) == 4, "env.tile_low/tile_high need 4 values")
         _check(all(h > lo for lo, h in zip(self.tile_low, self.tile_high, strict=True)),
                "env.tile_high must exceed env.tile_low in every dimension")
@@ -50,13 +54,25 @@ class CartPoleConfig:
 
 @dataclass
 class MarioRewardConfig:
+    """Points per event (Mario AI benchmark's SystemOfValues; hurt and death are ours)."""
+
     distance: float = 1.0
-    kill: float = 42.0
-    coin: float = 16.0
     win: float = 1024.0
     mode: float = 32.0
+    coin: float = 16.0
+    kill: float = 42.0
+    kill_by_fire: float = 4.0
+    kill_by_shell: float = 17.0
+    kill_by_stomp: float = 12.0
+    mushroom: float = 58.0
+    fire_flower: float = 64.0
+    time_left: float = 8.0
     hurt: float = -32.0
-    death: float = -42.0
+    death: float = -128.0
+    score: float = 0.0
+
+    def __post_init__(self):
+        _check(self.hurt <= 0 and self.death <= 0, "env.reward.hurt and env.reward.death must be <= 0")
 
 
 @dataclass
@@ -65,9 +81,13 @@ class MarioConfig:
     world: int = 1
     stage: int = 1
     frame_skip: int = 4
+    #: agent steps before truncation (the in-game timer ends the episode earlier)
     max_steps: int = 2000
+    #: population of emulators as a gymnasium vector env: sync (one process) | async
     vector_mode: str = "sync"
     reward: MarioRewardConfig = field(default_factory=MarioRewardConfig)
+    #: σ of the raw-state Gaussian (paper §4.2: σ = 0.5 for RLfD), one value for all 27 features
+    sigma: list[float] = field(default_factory=lambda: [0.5])
 
     def __post_init__(self):
         _check(1 <= self.world <= 8, f"env.world must be in 1..8, got {self.world}")
@@ -75,6 +95,7 @@ class MarioConfig:
         _check(self.frame_skip >= 1, f"env.frame_skip must be >= 1, got {self.frame_skip}")
         _check(self.max_steps >= 1, f"env.max_steps must be >= 1, got {self.max_steps}")
         _check(self.vector_mode in ("sync", "async"), f"env.vector_mode must be sync|async, got {self.vector_mode}")
+        _check(all(s > 0 for s in self.sigma), f"env.sigma must be > 0, got {self.sigma}")
 
 
 # ------------------------------------------------------------------- agent
@@ -83,8 +104,10 @@ class QLambdaConfig:
     name: str = "q_lambda"
     gamma: float = 1.0
     lam: float = 0.25
-    #: step size of Q(s, a); each of the n active features moves by alpha / n
+    #: step size; with normalize_alpha each of the n active features moves by alpha / n
+    #: (alpha is the step size of Q(s, a)), otherwise every active weight moves by alpha
     alpha: float = 0.0625
+    normalize_alpha: bool = True
     epsilon: float = 0.05
     #: truncated trace: keep the last K steps, (γλ)^K < trace_threshold
     trace_threshold: float = 1e-4
@@ -125,6 +148,12 @@ class ShapingConfig:
     capacity: int = 1000
     #: max_product (eq. 4 as printed) | nearest (§3.2's text)
     mode: str = "max_product"
+    #: ρ over a member's episodes e (paper §5 future work): constant | linear | exponential.
+    #: linear: ρ + (rho_end − ρ)·min(1, e/rho_decay_episodes);
+    #: exponential: rho_end + (ρ − rho_end)·exp(−e/rho_decay_episodes)
+    rho_schedule: str = "constant"
+    rho_end: float = 0.0
+    rho_decay_episodes: int = 500
 
     def __post_init__(self):
         _check(self.name in ("none", "introspective", "rlfd"),
@@ -132,6 +161,10 @@ class ShapingConfig:
         _check(self.rho >= 0.0, f"shaping.rho must be >= 0, got {self.rho}")
         _check(self.capacity >= 1, f"shaping.capacity must be >= 1, got {self.capacity}")
         _check(self.mode in ("max_product", "nearest"), f"shaping.mode must be max_product|nearest, got {self.mode}")
+        _check(self.rho_schedule in ("constant", "linear", "exponential"),
+               f"shaping.rho_schedule must be constant|linear|exponential, got {self.rho_schedule}")
+        _check(self.rho_end >= 0.0, f"shaping.rho_end must be >= 0, got {self.rho_end}")
+        _check(self.rho_decay_episodes >= 1, f"shaping.rho_decay_episodes must be >= 1, got {self.rho_decay_episodes}")
 
 
 @dataclass

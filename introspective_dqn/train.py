@@ -28,10 +28,15 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from introspective_dqn.config import Config, ConfigError, register_configs, to_object
+from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.monitor import RunMonitor
-from introspective_dqn.qfunctions.tile import LinearQ, TileCoder
+from introspective_dqn.potential import DemonstrationPotential, QueuePotential
+from introspective_dqn.qfunctions.tile import LinearQ, OneHotCoder, TileCoder
+from introspective_dqn.queue import ExperienceQueue
+from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
+from introspective_dqn.similarity import GaussianSimilarity
 
 register_configs()
 
@@ -63,18 +68,89 @@ class GracefulExit:
 
 # ============================================================== env utils
 def make_env(cfg: Config):
-    if cfg.env.name == "cartpole":
-        return PopulationCartPole(num_envs=cfg.population, max_episode_steps=cfg.env.max_steps)
-    raise ConfigError(f"env={cfg.env.name} is not supported by agent={cfg.agent.name} yet")
+    """The population's vector env: P copies, autoreset disabled (finished members are reset by us)."""
+    e = cfg.env
+    if e.name == "cartpole":
+        return PopulationCartPole(num_envs=cfg.population, max_episode_steps=e.max_steps)
+    if e.name == "mario":
+        from introspective_dqn.envs.mario import make_mario_vector_env
+
+        return make_mario_vector_env(
+            cfg.population, seeds=[cfg.seed + k for k in range(cfg.population)], mode=e.vector_mode,
+            world=e.world, stage=e.stage, frame_skip=e.frame_skip, max_steps=e.max_steps,
+            reward_weights=asdict(e.reward),
+        )
+    raise ConfigError(f"env={e.name} is not supported")
 
 
-def make_qfunction(cfg: Config, n_actions: int, device: torch.device) -> LinearQ:
+def make_qfunction(cfg: Config, env, n_actions: int, device: torch.device) -> LinearQ:
+    """Tile coding on CartPole; on Mario's integer features one tiling per feature with one
+    tile per value (a one-hot code, see docs/mario.md)."""
     q = cfg.qfunction
     if cfg.env.name == "cartpole":
         coder = TileCoder(cfg.env.tile_low, cfg.env.tile_high, q.n_tilings, q.bins, q.hash_size, device=device)
     else:
-        raise ConfigError(f"qfunction={q.name} does not support env={cfg.env.name}")
+        space = env.single_observation_space
+        coder = OneHotCoder(space.low.astype(np.int64), space.high.astype(np.int64), device=device)
     return LinearQ(coder, n_actions, cfg.population, device=device)
+
+
+def rho_at(sh, episode: torch.Tensor) -> torch.Tensor:
+    """ρ of each member after ``episode [P]`` finished episodes (``shaping.rho_schedule``)."""
+    e = episode.double()
+    if sh.rho_schedule == "linear":
+        rho = sh.rho + (sh.rho_end - sh.rho) * (e / sh.rho_decay_episodes).clamp(max=1.0)
+    elif sh.rho_schedule == "exponential":
+        rho = sh.rho_end + (sh.rho - sh.rho_end) * torch.exp(-e / sh.rho_decay_episodes)
+    else:
+        rho = torch.full_like(e, sh.rho)
+    return rho.float()
+
+
+# ============================================================ shaping utils
+ENV_IDS = {"cartpole": "CartPole-v1", "mario": "introspective_dqn/MarioFeatures-v0"}
+
+
+def load_demos_for(cfg: Config, obs_dim: int, n_actions: int) -> Demonstrations | None:
+    if cfg.demos is None:
+        return None
+    try:
+        return load_demos(cfg.demos, obs_dim=obs_dim, n_actions=n_actions, env_id=ENV_IDS[cfg.env.name])
+    except DemoFormatError as e:
+        raise UserError(str(e)) from None
+
+
+def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float, dev: torch.device):
+    """The potential (and, for introspection, the queue and episode recorder) of ``cfg.shaping``.
+
+    Returns ``(potential or None, queue or None, recorder or None)``.
+    """
+    sh = cfg.shaping
+    demos = load_demos_for(cfg, obs_dim, n_actions)
+    if sh.name == "none":
+        if demos is not None:
+            raise ConfigError("demos= is only used with shaping=introspective or shaping=rlfd")
+        return None, None, None
+    sigma = cfg.similarity.sigma if cfg.similarity.sigma is not None else cfg.env.sigma
+    if len(sigma) not in (1, obs_dim):
+        raise ConfigError(f"similarity.sigma needs 1 or {obs_dim} values, got {len(sigma)}")
+    sigma_t = torch.tensor(sigma * (obs_dim if len(sigma) == 1 else 1), dtype=torch.float32)
+    similarity = GaussianSimilarity(sigma=sigma_t).to(dev)
+    rho = rho_at(sh, torch.zeros(cfg.population, dtype=torch.int64)).to(dev)
+    if sh.name == "rlfd":
+        if demos is None:
+            raise ConfigError("shaping=rlfd needs demos=PATH (Brys et al. 2015 shape from demonstrations)")
+        return DemonstrationPotential.from_demos(demos.to(dev), similarity, rho=rho).to(dev), None, None
+    queue = ExperienceQueue(sh.capacity, obs_dim, cfg.population, device=dev)
+    if demos is not None:
+        demos.seed_queue(queue, gamma)  # §3.3: demonstrations initialise the queue
+    recorder = IntrospectionRecorder(queue, gamma, max_len=cfg.env.max_steps, obs_dim=obs_dim)
+    return QueuePotential(queue, similarity, rho=rho, mode=sh.mode), queue, recorder
+
+
+def phi_of(potential, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """Φ(s, a) ``[P]`` for one state-action pair per member."""
+    return potential.phi(obs[:, None, :], action[:, None])[:, 0]
 
 
 # ============================================================== Q(λ) loop
@@ -91,10 +167,11 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     obs_np, _ = env.reset(seed=seeds)
     n_actions = int(env.single_action_space.n)
 
-    qfn = make_qfunction(cfg, n_actions, dev)
+    qfn = make_qfunction(cfg, env, n_actions, dev)
     a = cfg.agent
     agent = WatkinsQLambda(qfn, a.gamma, a.lam, a.alpha, a.epsilon, torch.tensor(seeds),
-                           a.trace_threshold, a.max_trace_len)
+                           a.trace_threshold, a.max_trace_len, a.normalize_alpha)
+    potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, a.gamma, dev)
     monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg))
     print(f"TensorBoard logs: {monitor.tb_dir}\n  view with: tensorboard --logdir {monitor.tb_dir}")
 
@@ -105,12 +182,15 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     ep_shaped = torch.zeros(P, dtype=torch.float64, device=dev)
     ep_start = np.zeros(P, dtype=np.int64)  # all members step in lockstep: env steps = agent.t
     lengths: list[list[int]] = [[] for _ in range(P)]
+    returns: list[list[float]] = [[] for _ in range(P)]
     abs_td = torch.zeros((), dtype=torch.float64, device=dev)
+    ep_abs_f = torch.zeros(P, dtype=torch.float64, device=dev)
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
-    obs = torch.from_numpy(obs_np).to(dev)
+    obs = torch.from_numpy(obs_np).to(dev, torch.float32)
     idx = qfn.features(obs)
     action, _ = agent.act(qfn.values(idx))
+    phi = phi_of(potential, obs, action) if potential is not None else None
 
     from tqdm.auto import tqdm
 
@@ -125,8 +205,8 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
             # ENV STEP: Alg. 1 lines 10-11
             next_np, rew_np, term_np, trunc_np, _ = env.step(action.cpu().numpy())
             done_np = term_np | trunc_np
-            next_obs = torch.from_numpy(next_np).to(dev)
-            reward = torch.from_numpy(rew_np).to(dev)
+            next_obs = torch.from_numpy(next_np).to(dev, torch.float32)
+            reward = torch.from_numpy(rew_np).to(dev, torch.float32)
             term = torch.from_numpy(term_np).to(dev)
 
             # ALGO LOGIC: Alg. 1 line 12, choose a' in s'
@@ -134,14 +214,28 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
             q_next = qfn.values(idx_next)
             action_next, exploratory = agent.act(q_next)
 
+            # ALGO LOGIC: shaping F = γ Φ(s', a') (1 − terminal) − Φ(s, a); Φ(s, a) is last
+            # step's Φ(s', a'), and Φ is fixed within an episode (the queue changes between)
+            if potential is not None:
+                phi_next = phi_of(potential, next_obs, action_next)
+                shaping = shaping_reward(phi, phi_next, a.gamma, term)
+            else:
+                shaping = None
+            if recorder is not None:
+                recorder.record(obs, action, reward)  # Alg. 1 line 14: SC ← (s_t, a_t, r_t)
+
             # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) update (the trace is cut after an
             # exploratory a' and at episode end)
             any_done = bool(done_np.any())
             cut = exploratory | torch.from_numpy(done_np).to(dev) if any_done else exploratory
-            delta = agent.update(idx, action, reward, q_next, term, cut=cut)
+            delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping)
 
             ep_return += reward
-            ep_shaped += reward
+            if shaping is None:
+                ep_shaped += reward
+            else:
+                ep_shaped += reward + shaping
+                ep_abs_f += shaping.abs()
             abs_td += torch.linalg.vector_norm(delta, 1)
             t = agent.t
 
@@ -155,22 +249,36 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
                     monitor.episodes(rec.tolist(), (cfg.seed + rec).tolist(), ep_count[rec].tolist(),
                                      [t] * rec.size, ep_return.cpu().numpy()[rec].tolist(),
                                      ep_shaped.cpu().numpy()[rec].tolist(), lens.tolist(), step=t)
-                    for m, ln in zip(rec.tolist(), lens.tolist(), strict=True):
+                    rets = ep_return.cpu().numpy()[rec]
+                    for m, ln, rt in zip(rec.tolist(), lens.tolist(), rets.tolist(), strict=True):
                         lengths[m].append(ln)
+                        returns[m].append(rt)
                     if n_episodes is not None:
                         bar.update(rec.size)
+                    if potential is not None:
+                        monitor.scalar("shaping/mean_abs_F", float((ep_abs_f.cpu().numpy()[rec] / lens).mean()), t)
+                if recorder is not None:
+                    # ALGO LOGIC: Alg. 1 lines 18-22: MC returns (eq. 3), FILTER into the queue
+                    recorder.end_episodes(done)
                 ep_count[finished] += 1
+                if potential is not None and cfg.shaping.rho_schedule != "constant":
+                    potential.rho = rho_at(cfg.shaping, torch.from_numpy(ep_count)).to(dev)
                 ep_start[finished] = t
                 ep_return.masked_fill_(done, 0.0)
                 ep_shaped.masked_fill_(done, 0.0)
+                ep_abs_f.masked_fill_(done, 0.0)
                 # reset the finished members and choose their first action (Alg. 1 lines 6-7)
                 reset_np, _ = env.reset(options={"reset_mask": done_np})
-                next_obs = torch.where(done[:, None], torch.from_numpy(reset_np).to(dev), next_obs)
+                next_obs = torch.where(done[:, None], torch.from_numpy(reset_np).to(dev, torch.float32), next_obs)
                 idx_next = torch.where(done[:, None], qfn.features(next_obs), idx_next)
                 a0, _ = agent.act(qfn.values(idx_next), purpose=WatkinsQLambda._RESET_ACTION)
                 action_next = torch.where(done, a0, action_next)
+                if potential is not None:  # Φ(s_0, a_0) of the new episodes, under the updated queue
+                    phi_next = torch.where(done, phi_of(potential, next_obs, action_next), phi_next)
 
             obs, idx, action = next_obs, idx_next, action_next
+            if potential is not None:
+                phi = phi_next
 
             if n_episodes is None:
                 bar.update(P)
@@ -179,6 +287,8 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
                 monitor.scalar("charts/SPS", P * (t - last_log_step) / (now - last_log_t), t)
                 monitor.scalar("losses/td_error", float(abs_td) / (P * (t - last_log_step)), t)
                 monitor.scalar("charts/epsilon", agent.epsilon, t)
+                if queue is not None:
+                    log_queue(monitor, queue, t)
                 abs_td.zero_()
                 last_log_t, last_log_step = now, t
 
@@ -192,16 +302,30 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     bar.close()
     elapsed = time.perf_counter() - t_start
     monitor.close()
-    return _summary(lengths, agent.t, P, elapsed, stopped_early)
+    return summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
 
 
-def _summary(lengths, t, P, elapsed, stopped_early) -> dict:
+def log_queue(monitor: RunMonitor, queue: ExperienceQueue, step: int) -> None:
+    """Queue size, q min/mean/max, demo fraction (population means) and a histogram of q."""
+    st = queue.stats()
+    for key in ("size", "q_min", "q_mean", "q_max"):
+        monitor.scalar(f"queue/{key}", float(st[key].float().mean()), step)
+    monitor.scalar("queue/frac_demo", float(st["frac_demo"].float().mean()), step)
+    monitor.histogram("queue/q", queue.q[queue.valid].cpu(), step)
+
+
+def summarize_run(lengths, returns, t, P, elapsed, stopped_early) -> dict:
+    """Mean ± std across members of each member's mean over its last 100 episodes."""
     last = [np.mean(x[-100:]) for x in lengths if x]
+    last_r = [np.mean(x[-100:]) for x in returns if x]
     n_ep = min((len(x) for x in lengths), default=0)
+    nan = float("nan")
     return {
         "episodes_per_member": n_ep,
-        "mean_last100_length": float(np.mean(last)) if last else float("nan"),
-        "std_last100_length": float(np.std(last)) if last else float("nan"),
+        "mean_last100_length": float(np.mean(last)) if last else nan,
+        "std_last100_length": float(np.std(last)) if last else nan,
+        "mean_last100_return": float(np.mean(last_r)) if last_r else nan,
+        "std_last100_return": float(np.std(last_r)) if last_r else nan,
         "agent_steps": int(t) * P,
         "sps": int(t) * P / max(elapsed, 1e-9),
         "stopped_early": stopped_early,
@@ -254,9 +378,10 @@ def _run(dcfg: DictConfig) -> dict:
         raise ConfigError(f"agent={cfg.agent.name} is not implemented")
     print(
         f"[{cfg.agent.name} shaping={cfg.shaping.name} P={cfg.population}] "
-        f"{result['episodes_per_member']} episodes/member: mean episode length over the last 100 "
-        f"episodes = {result['mean_last100_length']:.1f} ± {result['std_last100_length']:.1f} "
-        f"(across {cfg.population} members), {result['sps']:.0f} agent-steps/s"
+        f"{result['episodes_per_member']} episodes/member: over the last 100 episodes, mean episode "
+        f"length {result['mean_last100_length']:.1f} ± {result['std_last100_length']:.1f}, mean return "
+        f"{result['mean_last100_return']:.1f} ± {result['std_last100_return']:.1f} "
+        f"(± std across {cfg.population} members), {result['sps']:.0f} agent-steps/s"
         + (" (stopped early by a signal)" if result["stopped_early"] else "")
     )
     print(f"metrics: {os.path.join(out_dir, 'metrics.csv')}")

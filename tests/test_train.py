@@ -37,7 +37,7 @@ def test_exact_cli_writes_metrics_and_tensorboard(tmp_path):
                   "population=4", "train.episodes=30", f"hydra.run.dir={out}")
     assert res.returncode == 0, res.stderr
     assert "tensorboard --logdir" in res.stdout
-    assert "mean episode length over the last 100 episodes" in res.stdout
+    assert "over the last 100 episodes, mean episode length" in res.stdout
     rows = read_rows(out / "metrics.csv")
     assert len(rows) == 4 * 30
     assert set(METRIC_COLUMNS) <= set(rows[0])
@@ -117,3 +117,80 @@ def test_sigterm_flushes_and_exits_cleanly(tmp_path):
     rows = read_rows(metrics)
     assert len(rows) >= 20 and all(r["wall_time"] for r in rows)  # no half-written row
     assert os.path.getsize(metrics) > 0
+
+
+DEMOS = str(ROOT / "data" / "demos" / "cartpole_10.npz")
+
+
+@pytest.mark.parametrize("extra", [["shaping=introspective"], ["shaping=introspective", f"demos={DEMOS}"],
+                                   ["shaping=rlfd", f"demos={DEMOS}"]])
+def test_population_equivalence_with_shaping(tmp_path, cfg_factory, extra):
+    big = tmp_path / "big"
+    train_q_lambda(cfg_factory("seed=2", "population=3", "train.episodes=15", *extra, *QUIET), str(big))
+    rows = strip_wall(read_rows(big / "metrics.csv"))
+    one = tmp_path / "one"
+    train_q_lambda(cfg_factory("seed=4", "population=1", "train.episodes=15", *extra, *QUIET), str(one))
+    mine = [dict(r, member="0") for r in rows if r["member"] == "2"]
+    assert mine == strip_wall(read_rows(one / "metrics.csv"))
+    # shaping is really on: the shaped return differs from the env return somewhere
+    assert any(r["return"] != r["shaped_return"] for r in rows)
+
+
+def test_introspective_reproducible_and_queue_fills(tmp_path, cfg_factory):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = cfg_factory("seed=0", "population=2", "train.episodes=20", "shaping=introspective",
+                      "shaping.capacity=50", "logging.progress=false", "logging.log_every=100")
+    train_q_lambda(cfg, str(tmp_path / "a"))
+    cfg_b = cfg_factory("seed=0", "population=2", "train.episodes=20", "shaping=introspective",
+                        "shaping.capacity=50", *QUIET)
+    train_q_lambda(cfg_b, str(tmp_path / "b"))
+    assert strip_wall(read_rows(tmp_path / "a" / "metrics.csv")) == strip_wall(read_rows(tmp_path / "b" / "metrics.csv"))
+    acc = EventAccumulator(str(tmp_path / "a" / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"queue/size", "queue/q_min", "queue/q_mean", "queue/q_max", "queue/frac_demo",
+            "shaping/mean_abs_F", "charts/episodic_shaped_return"} <= tags
+    assert "queue/q" in acc.Tags()["histograms"]
+    assert acc.Scalars("queue/size")[-1].value == 50  # full after 20 episodes of >= 8 steps
+
+
+def test_rho_schedule_decays(cfg_factory, tmp_path, monkeypatch):
+    import introspective_dqn.train as tr
+
+    seen = []
+    orig = tr.rho_at
+
+    def spy(sh, ep):
+        out = orig(sh, ep)
+        seen.append(out.clone())
+        return out
+
+    monkeypatch.setattr(tr, "rho_at", spy)
+    cfg = cfg_factory("population=2", "train.episodes=10", "shaping=introspective", "shaping.rho=0.4",
+                      "shaping.rho_schedule=linear", "shaping.rho_end=0.0", "shaping.rho_decay_episodes=8", *QUIET)
+    train_q_lambda(cfg, str(tmp_path))
+    assert seen[0].tolist() == pytest.approx([0.4, 0.4])
+    assert seen[-1].tolist() == pytest.approx([0.0, 0.0])
+    sh = cfg.shaping
+    sh.rho_schedule = "exponential"
+    import torch
+
+    assert orig(sh, torch.tensor([0, 8])).tolist() == pytest.approx([0.4, 0.4 * 2.718281828 ** -1], rel=1e-5)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["shaping=rlfd"], "needs demos"),
+        (["shaping=introspective", "demos=/nonexistent/demos.npz"], "/nonexistent/demos.npz"),
+        (["shaping=introspective", f"demos={ROOT / 'data' / 'demos' / 'mario_1-1_20.npz'}"], "env_id"),
+        (["shaping=introspective", "similarity.sigma=[0.1,0.2]"], "similarity.sigma"),
+        (["shaping.rho=-1"], "shaping.rho"),
+    ],
+)
+def test_bad_shaping_input_is_one_line(tmp_path, args, needle):
+    res = run_cli(*args, f"hydra.run.dir={tmp_path}", *QUIET, timeout=60)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], res.stderr

@@ -6,6 +6,7 @@ name: q_lambda
 gamma: 1.0
 lam: 0.25
 alpha: 0.0625        # 1/16: step size of Q(s,a), spread over the active tiles (docs/deviations.md)
+normalize_alpha: true
 epsilon: 0.05
 trace_threshold: 1.0e-4
 max_trace_len: 64

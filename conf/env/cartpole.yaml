@@ -8,3 +8,5 @@ max_steps: 1000
 # Box mapped by the tile coder (x, x_dot, theta, theta_dot); outside values are clipped.
 tile_low: [-2.4, -3.0, -0.2095, -3.5]
 tile_high: [2.4, 3.0, 0.2095, 3.5]
+# Default per-dimension std of the raw-state Gaussian similarity (eq. 1): one tile width.
+sigma: [0.48, 0.6, 0.0419, 0.7]

@@ -26,7 +26,8 @@ coefficient is below ``trace_threshold``; with the threshold at 0 and episodes
 shorter than ``max_trace_len`` the update equals the dense one exactly (tested).
 
 ``alpha`` is the step size of Q(s, a): each active weight moves by
-α/n_active · δ · e (the usual tile-coding normalisation).
+α/n_active · δ · e (the usual tile-coding normalisation), unless
+``normalize_alpha=False`` (then every active weight moves by α · δ · e).
 
 Random numbers (ε-greedy, tie-breaking) come from :mod:`introspective_dqn.rng`
 keyed by the member's seed and its own step count, so a member's run does not
@@ -87,6 +88,8 @@ class WatkinsQLambda(nn.Module):
         gamma, lam, alpha, epsilon: the paper's γ, λ, α, ε.
         seeds: ``[P]`` member seeds (int64) for the random streams.
         trace_threshold, max_trace_len: the truncated-trace bound.
+        normalize_alpha: split α over the n active features (α is then the step
+            size of Q(s, a)); otherwise every active weight moves by α·δ·e.
     """
 
     #: random-stream counter layout: counter = step * _LANES_PER_STEP + purpose
@@ -105,6 +108,7 @@ class WatkinsQLambda(nn.Module):
         seeds: torch.Tensor,
         trace_threshold: float = 1e-4,
         max_trace_len: int = 64,
+        normalize_alpha: bool = True,
     ):
         super().__init__()
         self.qfn = qfn
@@ -125,7 +129,7 @@ class WatkinsQLambda(nn.Module):
         self.t = 0  # global step counter (python int; saved via get_extra_state)
         self._chunks: dict[int, tuple[int, torch.Tensor]] = {}
         self._A, self._T = A, T
-        self._step_size = self.alpha / T
+        self._step_size = self.alpha / T if normalize_alpha else self.alpha
 
     # ------------------------------------------------------------- acting
     def act(self, q: torch.Tensor, purpose: int = _NEXT_ACTION):
