@@ -11,8 +11,10 @@ Usage::
     python benchmarks/bench_potential.py [--mode max_product|nearest] [--device cpu|cuda]
         [--budget-s 0.25] [--threads N]
 
-The whole-training time ratio (introspective vs plain Q(lambda)) is not measured
-here; it belongs in a separate function of this file once the learners exist.
+It then measures the whole-training throughput ratio: the tile-coded Q(λ) loop
+on CartPole with P = 32 members for the same number of env steps, introspective
+(queue potential at C = 1k and 10k) against unshaped (``--train-frames`` steps
+per member; target ≤ 1.5× the unshaped time at C = 1k).
 """
 
 from __future__ import annotations
@@ -103,10 +105,31 @@ def main() -> None:
         default=os.cpu_count() or 1,
         help="torch threads (default: all cores)",
     )
+    ap.add_argument("--train-frames", type=int, default=4000, help="env steps per member, training ratio")
+    ap.add_argument("--skip-training", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with torch.inference_mode():
         bench_potential(args.mode, torch.device(args.device), args.budget_s)
+    if not args.skip_training:
+        bench_training(args.train_frames, args.mode)
+
+
+def bench_training(frames: int, mode: str, P: int = 32) -> None:
+    """Whole-training agent-steps/s, introspective vs unshaped, same env steps, P members."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_q_lambda import learner
+
+    print(f"\nwhole training, tile Q(λ) on CartPole, P={P}, {frames} env steps per member, threads=1")
+    base = learner(P, P * frames, ["shaping=none"])
+    print(f"  unshaped              {base:>9,.0f} agent-steps/s")
+    for C in (1_000, 10_000):
+        sps = learner(P, P * frames, ["shaping=introspective", f"shaping.capacity={C}", f"shaping.mode={mode}"])
+        print(f"  introspective C={C:<6} {sps:>9,.0f} agent-steps/s   time ratio vs unshaped {base / sps:.2f}x"
+              + ("   (target <= 1.5x)" if C == 1_000 else ""))
 
 
 if __name__ == "__main__":
