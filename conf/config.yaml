@@ -14,10 +14,13 @@ population: 1
 device: cpu
 threads: 1
 demos: null
+resume: true        # continue from checkpoint.pt in hydra.run.dir if present
+overwrite: false    # with resume=false, allow reusing a run dir that holds a run
 
 train:
   episodes: 200
   frames: null
+  checkpoint_every: null   # env steps per member between checkpoints (null: on signal/end only)
 
 logging:
   tensorboard: true

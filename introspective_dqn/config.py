@@ -122,6 +122,58 @@ class QLambdaConfig:
         _check(self.max_trace_len >= 1, f"agent.max_trace_len must be >= 1, got {self.max_trace_len}")
 
 
+@dataclass
+class DQNConfig:
+    """DQN from TorchRL parts (issue 4); CleanRL's CartPole defaults (``dqn.py``)."""
+
+    name: str = "dqn"
+    gamma: float = 0.99
+    lr: float = 2.5e-4
+    buffer_size: int = 10_000
+    batch_size: int = 128
+    #: env frames before the first gradient step (CleanRL: 10k)
+    learning_starts: int = 10_000
+    #: env frames per collector batch = per gradient step
+    train_frequency: int = 10
+    #: env frames between target-network syncs (HardUpdate); with tau < 1 a SoftUpdate every step
+    target_update: int = 500
+    tau: float = 1.0
+    double_dqn: bool = False
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    #: ε anneals linearly from eps_start to eps_end over this fraction of the run
+    exploration_fraction: float = 0.5
+    #: value estimator: td0 | td_lambda (TD(λ) over [B, T] slices from a SliceSampler)
+    estimator: str = "td0"
+    lmbda: float = 0.9
+    slice_len: int = 8
+    #: run length (env frames) when train.frames is null; DQN ignores train.episodes
+    total_frames: int = 50_000
+    max_grad_norm: float | None = 10.0
+
+    def __post_init__(self):
+        _check(0.0 <= self.gamma <= 1.0, f"agent.gamma must be in [0, 1], got {self.gamma}")
+        _check(self.lr > 0.0, f"agent.lr must be > 0, got {self.lr}")
+        _check(self.buffer_size >= 1, f"agent.buffer_size must be >= 1, got {self.buffer_size}")
+        _check(self.batch_size >= 1, f"agent.batch_size must be >= 1, got {self.batch_size}")
+        _check(self.learning_starts >= 0, f"agent.learning_starts must be >= 0, got {self.learning_starts}")
+        _check(self.train_frequency >= 2, f"agent.train_frequency must be >= 2, got {self.train_frequency}")
+        _check(self.target_update >= 1, f"agent.target_update must be >= 1, got {self.target_update}")
+        _check(0.0 < self.tau <= 1.0, f"agent.tau must be in (0, 1], got {self.tau}")
+        _check(0.0 <= self.eps_end <= self.eps_start <= 1.0,
+               f"agent.eps_start/eps_end must satisfy 0 <= eps_end <= eps_start <= 1, got {self.eps_start}, {self.eps_end}")
+        _check(0.0 < self.exploration_fraction <= 1.0,
+               f"agent.exploration_fraction must be in (0, 1], got {self.exploration_fraction}")
+        _check(self.estimator in ("td0", "td_lambda"), f"agent.estimator must be td0|td_lambda, got {self.estimator}")
+        _check(0.0 <= self.lmbda <= 1.0, f"agent.lmbda must be in [0, 1], got {self.lmbda}")
+        _check(self.slice_len >= 2, f"agent.slice_len must be >= 2, got {self.slice_len}")
+        _check(self.estimator != "td_lambda" or self.batch_size % self.slice_len == 0,
+               f"agent.batch_size must be a multiple of agent.slice_len for td_lambda, got {self.batch_size}, {self.slice_len}")
+        _check(self.total_frames >= 1, f"agent.total_frames must be >= 1, got {self.total_frames}")
+        _check(self.max_grad_norm is None or self.max_grad_norm > 0,
+               f"agent.max_grad_norm must be > 0 or null, got {self.max_grad_norm}")
+
+
 # --------------------------------------------------------------- qfunction
 @dataclass
 class TileConfig:
@@ -137,6 +189,21 @@ class TileConfig:
         _check(self.hash_size is None or self.hash_size >= 1, f"qfunction.hash_size must be >= 1, got {self.hash_size}")
 
 
+@dataclass
+class MLPConfig:
+    """Q-network obs → hidden… → A (ReLU); the last hidden layer is the embedding h(s)."""
+
+    name: str = "mlp"
+    hidden: list[int] = field(default_factory=lambda: [120, 84])
+    #: neural Q(λ) only: SGD step size of the semi-gradient trace update
+    alpha: float = 1e-3
+
+    def __post_init__(self):
+        _check(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+               f"qfunction.hidden needs >= 1 layer sizes >= 1, got {self.hidden}")
+        _check(self.alpha > 0.0, f"qfunction.alpha must be > 0, got {self.alpha}")
+
+
 # ----------------------------------------------------------------- shaping
 @dataclass
 class ShapingConfig:
@@ -148,6 +215,9 @@ class ShapingConfig:
     capacity: int = 1000
     #: max_product (eq. 4 as printed) | nearest (§3.2's text)
     mode: str = "max_product"
+    #: a' in F = γΦ(s', a') − Φ(s, a) for the TorchRL transform: taken (the next action
+    #: actually taken) | greedy (argmax Q(s', ·) at collection time); see transforms.py
+    next_action: str = "taken"
     #: ρ over a member's episodes e (paper §5 future work): constant | linear | exponential.
     #: linear: ρ + (rho_end − ρ)·min(1, e/rho_decay_episodes);
     #: exponential: rho_end + (ρ − rho_end)·exp(−e/rho_decay_episodes)
@@ -161,6 +231,7 @@ class ShapingConfig:
         _check(self.rho >= 0.0, f"shaping.rho must be >= 0, got {self.rho}")
         _check(self.capacity >= 1, f"shaping.capacity must be >= 1, got {self.capacity}")
         _check(self.mode in ("max_product", "nearest"), f"shaping.mode must be max_product|nearest, got {self.mode}")
+        _check(self.next_action in ("taken", "greedy"), f"shaping.next_action must be taken|greedy, got {self.next_action}")
         _check(self.rho_schedule in ("constant", "linear", "exponential"),
                f"shaping.rho_schedule must be constant|linear|exponential, got {self.rho_schedule}")
         _check(self.rho_end >= 0.0, f"shaping.rho_end must be >= 0, got {self.rho_end}")
@@ -169,14 +240,22 @@ class ShapingConfig:
 
 @dataclass
 class SimilarityConfig:
-    #: raw (Gaussian on the observation, eq. 1)
+    #: raw (Gaussian on the observation, eq. 1) | embedding (Gaussian on the Q-network's
+    #: penultimate activations, qfunction=mlp) | tile (fraction of shared tiles)
     name: str = "raw"
-    #: per-dimension std of the Gaussian (None: the env's default)
+    #: raw: per-dimension std of the Gaussian (None: the env's default)
     sigma: list[float] | None = None
+    #: embedding: isotropic bandwidth (None: median heuristic, re-estimated at each refresh)
+    bandwidth: float | None = None
+    #: embedding: re-embed the queue every N gradient updates (None: at each target sync)
+    refresh_every: int | None = None
 
     def __post_init__(self):
-        _check(self.name in ("raw",), f"similarity.name must be raw, got {self.name}")
+        _check(self.name in ("raw", "embedding", "tile"), f"similarity.name must be raw|embedding|tile, got {self.name}")
         _check(self.sigma is None or all(s > 0 for s in self.sigma), f"similarity.sigma must be > 0, got {self.sigma}")
+        _check(self.bandwidth is None or self.bandwidth > 0, f"similarity.bandwidth must be > 0, got {self.bandwidth}")
+        _check(self.refresh_every is None or self.refresh_every >= 1,
+               f"similarity.refresh_every must be >= 1, got {self.refresh_every}")
 
 
 # ------------------------------------------------------------------- train
@@ -186,8 +265,13 @@ class TrainConfig:
     episodes: int | None = 200
     #: or env steps per member (whichever comes first when both are set)
     frames: int | None = None
+    #: write checkpoint.pt (atomically) every this many env steps per member (None: only on
+    #: a signal and at the end)
+    checkpoint_every: int | None = None
 
     def __post_init__(self):
+        _check(self.checkpoint_every is None or self.checkpoint_every >= 1,
+               f"train.checkpoint_every must be >= 1, got {self.checkpoint_every}")
         _check(self.episodes is not None or self.frames is not None, "set train.episodes or train.frames")
         _check(self.episodes is None or self.episodes >= 1, f"train.episodes must be >= 1, got {self.episodes}")
         _check(self.frames is None or self.frames >= 1, f"train.frames must be >= 1, got {self.frames}")
@@ -222,6 +306,10 @@ class Config:
     threads: int = 1
     #: demonstration file (docs/demo-format.md) or None
     demos: str | None = None
+    #: resume from checkpoint.pt in the run directory if there is one
+    resume: bool = True
+    #: with resume=false, allow reusing a run directory that already holds a run
+    overwrite: bool = False
 
     def __post_init__(self):
         _check(self.population >= 1, f"population must be >= 1, got {self.population}")
@@ -232,8 +320,8 @@ class Config:
 
 SCHEMAS = {
     "env": {"cartpole": CartPoleConfig, "mario": MarioConfig},
-    "agent": {"q_lambda": QLambdaConfig},
-    "qfunction": {"tile": TileConfig},
+    "agent": {"q_lambda": QLambdaConfig, "dqn": DQNConfig},
+    "qfunction": {"tile": TileConfig, "mlp": MLPConfig},
     "shaping": {"shaping": ShapingConfig},
     "similarity": {"similarity": SimilarityConfig},
 }

@@ -35,25 +35,36 @@ METRIC_COLUMNS = (
 class RunMonitor:
     """Writes the run's ``metrics.csv`` and TensorBoard events under ``out_dir``."""
 
-    def __init__(self, out_dir: str, tensorboard: bool = True, hparams: dict | None = None):
+    def __init__(
+        self,
+        out_dir: str,
+        tensorboard: bool = True,
+        hparams: dict | None = None,
+        resume: dict | None = None,
+    ):
+        """``resume`` (from :meth:`position`) continues a checkpointed run: ``metrics.csv`` is cut
+        back to the checkpoint's byte offset and TensorBoard events from its step on are purged."""
         os.makedirs(out_dir, exist_ok=True)
         self.out_dir = out_dir
         self.csv_path = os.path.join(out_dir, "metrics.csv")
         self.tb_dir = os.path.join(out_dir, "tb")
+        if resume is not None and os.path.exists(self.csv_path):
+            with open(self.csv_path, "r+b") as fh:
+                fh.truncate(resume["csv_bytes"])
         new = not os.path.exists(self.csv_path) or os.path.getsize(self.csv_path) == 0
         self._fh = open(self.csv_path, "a", newline="")
         self._csv = csv.writer(self._fh)
         if new:
             self._csv.writerow(METRIC_COLUMNS)
             self._fh.flush()
-        self._t0 = time.perf_counter()
-        self.rows_written = 0
+        self._t0 = time.perf_counter() - (resume["elapsed"] if resume else 0.0)
+        self.rows_written = resume["rows"] if resume else 0
         self.writer = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.writer = SummaryWriter(self.tb_dir)
-            if hparams:
+            self.writer = SummaryWriter(self.tb_dir, purge_step=resume["step"] if resume else None)
+            if hparams and not resume:
                 table = "\n".join(f"|{k}|{v}|" for k, v in sorted(hparams.items()))
                 self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
 
@@ -80,6 +91,14 @@ class RunMonitor:
             self.writer.add_scalar("charts/episodic_return", sum(ret) / len(ret), step)
             self.writer.add_scalar("charts/episodic_length", sum(length) / len(length), step)
             self.writer.add_scalar("charts/episodic_shaped_return", sum(shaped_return) / len(shaped_return), step)
+
+    def position(self, step: int) -> dict:
+        """Where the outputs stand, for a checkpoint (see ``resume``)."""
+        self._fh.flush()
+        if self.writer is not None:
+            self.writer.flush()
+        return {"csv_bytes": self._fh.tell(), "rows": self.rows_written, "step": step,
+                "elapsed": time.perf_counter() - self._t0}
 
     # --------------------------------------------------------------- scalars
     def scalar(self, key: str, value: float, step: int) -> None:

@@ -27,16 +27,21 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from introspective_dqn.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from introspective_dqn.config import Config, ConfigError, register_configs, to_object
 from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.monitor import RunMonitor
-from introspective_dqn.potential import DemonstrationPotential, QueuePotential
+from introspective_dqn.potential import (
+    DemonstrationPotential,
+    EmbeddingQueuePotential,
+    QueuePotential,
+)
 from introspective_dqn.qfunctions.tile import LinearQ, OneHotCoder, TileCoder
 from introspective_dqn.queue import ExperienceQueue
 from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
-from introspective_dqn.similarity import GaussianSimilarity
+from introspective_dqn.similarity import EmbeddingSimilarity, GaussianSimilarity
 
 register_configs()
 
@@ -46,14 +51,15 @@ class UserError(RuntimeError):
 
 
 class GracefulExit:
-    """SIGINT/SIGTERM set a flag; the loop finishes its step, flushes and stops."""
+    """SIGINT, SIGTERM and SIGUSR1 (SLURM's preemption warning) set a flag; the loop finishes
+    its step, writes a checkpoint, flushes and stops."""
 
     def __init__(self):
         self.requested = False
         self._old = {}
 
     def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             self._old[sig] = signal.signal(sig, self._handler)
         return self
 
@@ -120,9 +126,12 @@ def load_demos_for(cfg: Config, obs_dim: int, n_actions: int) -> Demonstrations 
         raise UserError(str(e)) from None
 
 
-def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float, dev: torch.device):
+def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float, dev: torch.device, similarity=None):
     """The potential (and, for introspection, the queue and episode recorder) of ``cfg.shaping``.
 
+    ``similarity`` overrides the one ``cfg.similarity`` names (the neural learners pass their
+    :class:`~introspective_dqn.similarity.EmbeddingSimilarity`, which gets an
+    :class:`~introspective_dqn.potential.EmbeddingQueuePotential`).
     Returns ``(potential or None, queue or None, recorder or None)``.
     """
     sh = cfg.shaping
@@ -131,11 +140,24 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float, dev: t
         if demos is not None:
             raise ConfigError("demos= is only used with shaping=introspective or shaping=rlfd")
         return None, None, None
-    sigma = cfg.similarity.sigma if cfg.similarity.sigma is not None else cfg.env.sigma
-    if len(sigma) not in (1, obs_dim):
-        raise ConfigError(f"similarity.sigma needs 1 or {obs_dim} values, got {len(sigma)}")
-    sigma_t = torch.tensor(sigma * (obs_dim if len(sigma) == 1 else 1), dtype=torch.float32)
-    similarity = GaussianSimilarity(sigma=sigma_t).to(dev)
+    if similarity is not None:
+        pass
+    elif cfg.similarity.name == "tile":
+        from introspective_dqn.similarity import TileSimilarity
+
+        if cfg.qfunction.name != "tile" or cfg.env.name != "cartpole":
+            raise ConfigError("similarity=tile needs qfunction=tile and env=cartpole")
+        q = cfg.qfunction
+        similarity = TileSimilarity(TileCoder(cfg.env.tile_low, cfg.env.tile_high, q.n_tilings, q.bins, q.hash_size,
+                                              device=dev))
+    elif cfg.similarity.name == "embedding":
+        raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
+    else:
+        sigma = cfg.similarity.sigma if cfg.similarity.sigma is not None else cfg.env.sigma
+        if len(sigma) not in (1, obs_dim):
+            raise ConfigError(f"similarity.sigma needs 1 or {obs_dim} values, got {len(sigma)}")
+        sigma_t = torch.tensor(sigma * (obs_dim if len(sigma) == 1 else 1), dtype=torch.float32)
+        similarity = GaussianSimilarity(sigma=sigma_t).to(dev)
     rho = rho_at(sh, torch.zeros(cfg.population, dtype=torch.int64)).to(dev)
     if sh.name == "rlfd":
         if demos is None:
@@ -145,6 +167,8 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float, dev: t
     if demos is not None:
         demos.seed_queue(queue, gamma)  # §3.3: demonstrations initialise the queue
     recorder = IntrospectionRecorder(queue, gamma, max_len=cfg.env.max_steps, obs_dim=obs_dim)
+    if isinstance(similarity, EmbeddingSimilarity):
+        return EmbeddingQueuePotential(queue, similarity, rho=rho, mode=sh.mode), queue, recorder
     return QueuePotential(queue, similarity, rho=rho, mode=sh.mode), queue, recorder
 
 
@@ -172,7 +196,14 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     agent = WatkinsQLambda(qfn, a.gamma, a.lam, a.alpha, a.epsilon, torch.tensor(seeds),
                            a.trace_threshold, a.max_trace_len, a.normalize_alpha)
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, a.gamma, dev)
-    monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg))
+    ckpt = load_checkpoint(out_dir) if cfg.resume else None
+    if ckpt is not None:
+        _check_same_run(ckpt["config"], cfg, out_dir)
+        if ckpt["finished"]:
+            print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
+            return ckpt["summary"]
+    monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg),
+                         resume=ckpt["monitor"] if ckpt else None)
     print(f"TensorBoard logs: {monitor.tb_dir}\n  view with: tensorboard --logdir {monitor.tb_dir}")
 
     n_episodes = cfg.train.episodes
@@ -191,15 +222,61 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     idx = qfn.features(obs)
     action, _ = agent.act(qfn.values(idx))
     phi = phi_of(potential, obs, action) if potential is not None else None
+    last_log_step = 0
+
+    def snapshot(finished: bool = False, summary: dict | None = None) -> dict:
+        """Every piece of state, so that a resumed run continues bit for bit."""
+        return {
+            "version": 1, "finished": finished, "summary": summary, "config": asdict(cfg),
+            "agent": agent.state_dict(),
+            "env": env.get_state() if hasattr(env, "get_state") else None,
+            "queue": queue.state_dict() if queue is not None else None,
+            "recorder": recorder.state_dict() if recorder is not None else None,
+            "rho": potential.rho if potential is not None else None,
+            "loop": {"obs": obs, "action": action, "phi": phi, "ep_count": ep_count.copy(),
+                     "ep_start": ep_start.copy(), "ep_return": ep_return, "ep_shaped": ep_shaped,
+                     "ep_abs_f": ep_abs_f, "lengths": lengths, "returns": returns, "abs_td": abs_td,
+                     "last_log_step": last_log_step},
+            "monitor": monitor.position(agent.t),
+        }
+
+    if ckpt is not None:
+        agent.load_state_dict(ckpt["agent"])
+        if queue is not None:
+            queue.load_state_dict(ckpt["queue"])
+            recorder.load_state_dict(ckpt["recorder"])
+        if potential is not None:
+            potential.rho = ckpt["rho"]
+        lp = ckpt["loop"]
+        ep_count, ep_start, lengths, returns = lp["ep_count"], lp["ep_start"], lp["lengths"], lp["returns"]
+        ep_return, ep_shaped, ep_abs_f, abs_td = lp["ep_return"], lp["ep_shaped"], lp["ep_abs_f"], lp["abs_td"]
+        last_log_step = lp["last_log_step"]
+        if ckpt["env"] is not None:
+            env.set_state(ckpt["env"])
+            obs, action, phi = lp["obs"], lp["action"], lp["phi"]
+            note = ""
+        else:  # the emulator cannot be snapshotted: restart every in-flight episode
+            obs = torch.from_numpy(env.reset(seed=seeds)[0]).to(dev, torch.float32)
+            action, _ = agent.act(qfn.values(qfn.features(obs)), purpose=WatkinsQLambda._RESET_ACTION)
+            phi = phi_of(potential, obs, action) if potential is not None else None
+            ep_start[:] = agent.t
+            ep_return.zero_(), ep_shaped.zero_(), ep_abs_f.zero_()
+            if recorder is not None:
+                recorder.reset()
+            note = " (the env cannot be snapshotted: in-flight episodes restart from their start)"
+        idx = qfn.features(obs)
+        print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), "
+              f"episode {int(ep_count.min())} of every member{note}")
 
     from tqdm.auto import tqdm
 
     total = P * n_episodes if n_episodes is not None else P * max_frames
     bar = tqdm(total=total, unit="ep" if n_episodes is not None else "step",
                disable=not cfg.logging.progress, dynamic_ncols=True, desc=f"Q(λ) P={P}")
+    bar.update(int(np.minimum(ep_count, n_episodes).sum()) if n_episodes is not None else P * agent.t)
     t_start = last_log_t = time.perf_counter()
-    last_log_step = 0
     stopped_early = False
+    every = cfg.train.checkpoint_every
     with GracefulExit() as stop:
         while True:
             # ENV STEP: Alg. 1 lines 10-11
@@ -299,10 +376,17 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
             if stop.requested:
                 stopped_early = True
                 break
+            if every is not None and t % every == 0:
+                save_checkpoint(out_dir, snapshot())
     bar.close()
     elapsed = time.perf_counter() - t_start
+    summary = summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
+    # a signal leaves a checkpoint to resume from; a finished run leaves one marked finished
+    path = save_checkpoint(out_dir, snapshot(finished=not stopped_early, summary=summary))
+    if stopped_early:
+        print(f"checkpoint written to {path}; run the same command to resume")
     monitor.close()
-    return summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
+    return summary
 
 
 def log_queue(monitor: RunMonitor, queue: ExperienceQueue, step: int) -> None:
@@ -347,6 +431,38 @@ def _flat_hparams(cfg: Config) -> dict:
 
 
 # ============================================================== entry point
+_NOT_COMPARED = ("resume", "overwrite", "logging", "train", "threads")
+
+
+def _check_same_run(saved: dict, cfg: Config, out_dir: str) -> None:
+    """A checkpoint resumes only the run that wrote it (train.* and logging.* may change)."""
+    now = asdict(cfg)
+    for key in sorted(set(saved) | set(now)):
+        if key not in _NOT_COMPARED and saved.get(key) != now.get(key):
+            raise UserError(f"{out_dir} holds a checkpoint of a different run ({key} differs: "
+                            f"{saved.get(key)} vs {now.get(key)}); use another hydra.run.dir")
+
+
+def _prepare_run_dir(cfg: Config, out_dir: str) -> None:
+    """``resume=false`` never silently reuses a directory holding a run, unless ``overwrite=true``."""
+    ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
+    metrics = os.path.join(out_dir, "metrics.csv")
+    if cfg.resume:
+        if os.path.exists(metrics) and not os.path.exists(ckpt):
+            raise UserError(f"{out_dir} holds metrics.csv but no checkpoint to resume from; "
+                            "use another hydra.run.dir, or resume=false overwrite=true")
+        return
+    holds = [p for p in (ckpt, metrics) if os.path.exists(p)]
+    if holds and not cfg.overwrite:
+        raise UserError(f"{out_dir} already holds a run; resume=true continues it, overwrite=true replaces it")
+    for p in holds:
+        os.remove(p)
+    if holds:
+        import shutil
+
+        shutil.rmtree(os.path.join(out_dir, "tb"), ignore_errors=True)
+
+
 def _check_out_dir(out_dir: str) -> None:
     try:
         os.makedirs(out_dir, exist_ok=True)
@@ -372,8 +488,17 @@ def _run(dcfg: DictConfig) -> dict:
     cfg = to_object(dcfg)
     out_dir = HydraConfig.get().runtime.output_dir
     _check_out_dir(out_dir)
-    if cfg.agent.name == "q_lambda":
+    _prepare_run_dir(cfg, out_dir)
+    if cfg.agent.name == "q_lambda" and cfg.qfunction.name != "mlp":
         result = train_q_lambda(cfg, out_dir)
+    elif cfg.agent.name == "q_lambda":  # neural Q(λ) on TorchRL (imported lazily: torchrl is heavy)
+        from introspective_dqn.learners.q_lambda_neural import train_q_lambda_neural
+
+        result = train_q_lambda_neural(cfg, out_dir)
+    elif cfg.agent.name == "dqn":
+        from introspective_dqn.learners.dqn import train_dqn
+
+        result = train_dqn(cfg, out_dir)
     else:
         raise ConfigError(f"agent={cfg.agent.name} is not implemented")
     print(

@@ -1,0 +1,45 @@
+"""Atomic checkpoints of a training run (not a paper concept: reliability plumbing).
+
+A checkpoint is one ``torch.save`` file written to a temporary name in the same
+directory, flushed to disk and renamed over ``checkpoint.pt`` (``os.replace``
+is atomic on POSIX), so a crash mid-write leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from typing import Any
+
+import torch
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+def checkpoint_path(run_dir: str) -> str:
+    return os.path.join(run_dir, CHECKPOINT_NAME)
+
+
+def save_checkpoint(run_dir: str, state: dict[str, Any]) -> str:
+    """Write ``state`` to ``run_dir/checkpoint.pt`` atomically; returns the path."""
+    path = checkpoint_path(run_dir)
+    fd, tmp = tempfile.mkstemp(prefix=".checkpoint-", suffix=".tmp", dir=run_dir)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(state, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(run_dir: str) -> dict[str, Any] | None:
+    """The checkpoint in ``run_dir``, or None if there is none."""
+    path = checkpoint_path(run_dir)
+    if not os.path.exists(path):
+        return None
+    return torch.load(path, map_location="cpu", weights_only=False)
