@@ -1,0 +1,7 @@
+# @package _global_
+# Condition "introspective_rho1.0": introspective shaping with rho = 1.0 (the scale of
+# conf/shaping/rlfd.yaml). Used by paper_mario_fig5*.
+defaults:
+  - override /shaping: introspective
+shaping:
+  rho: 1.0
