@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench install clean-venv
+.PHONY: run test bench reproduce install clean-venv
 
 $(STAMP): pyproject.toml scripts/install_mario.sh
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,10 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)
+
+# Paper-scale CartPole figures + reduced Mario presets, analysed into docs/figures/ (hours).
+reproduce: $(STAMP)
+	$(PY) scripts/reproduce.py $(ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_q_lambda.py
