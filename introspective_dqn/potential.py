@@ -48,7 +48,7 @@ import torch
 from torch import Tensor, nn
 
 from .queue import ExperienceQueue
-from .similarity import Similarity
+from .similarity import EmbeddingSimilarity, Similarity
 
 __all__ = [
     "QueuePotential",
@@ -56,6 +56,7 @@ __all__ = [
     "masked_max_potential",
     "action_penalty_table",
     "DEFAULT_MAX_ELEMENTS",
+    "EmbeddingQueuePotential",
 ]
 
 #: Default budget for the ``[P, B, C]`` intermediates (elements per chunk).
@@ -253,7 +254,8 @@ class QueuePotential:
 
     def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
         q = self.queue
-        key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
+        key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity),
+               getattr(self.similarity, "version", 0))
         if key != self._cache_key or self._penalty is None:
             with torch.no_grad():
                 self._keys = self.similarity.prepare_keys(q.obs)
@@ -361,3 +363,71 @@ class DemonstrationPotential(nn.Module):
 
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
         return self.phi(obs, action)
+
+
+class EmbeddingQueuePotential(QueuePotential):
+    """Eq. 4 with an :class:`~introspective_dqn.similarity.EmbeddingSimilarity` and cached entry embeddings.
+
+    The queue keeps raw observations.  The embeddings ``h(s_i)`` of its entries
+    are cached and recomputed in full only when the similarity is refreshed
+    (``similarity.version`` changes, e.g. at a target-network sync); when the
+    queue changes between refreshes, only the *new* entries (matched by their
+    insertion stamps) are embedded, with the same snapshot.  ``n_full_embeds``
+    and ``n_new_embeds`` count the work for monitoring.
+    """
+
+    def __init__(self, queue: ExperienceQueue, similarity: EmbeddingSimilarity, **kw) -> None:
+        if not isinstance(similarity, EmbeddingSimilarity):
+            raise TypeError("EmbeddingQueuePotential needs an EmbeddingSimilarity")
+        super().__init__(queue, similarity, **kw)
+        self._h: Tensor | None = None
+        self._h_stamp: Tensor | None = None
+        self._h_valid: Tensor | None = None
+        self._h_version = -1
+        self.n_full_embeds = 0
+        self.n_new_embeds = 0
+
+    def embeddings(self) -> Tensor:
+        """The cached ``[P, C, H]`` entry embeddings (after bringing the cache up to date)."""
+        self._prepared()
+        assert self._h is not None
+        return self._h
+
+    @torch.no_grad()
+    def _embed_entries(self) -> Tensor:
+        q, sim = self.queue, self.similarity
+        if self._h is None or self._h_version != sim.version:
+            self.n_full_embeds += 1
+            return sim.embed(q.obs)
+        assert self._h_stamp is not None and self._h_valid is not None
+        P, C = q.stamp.shape
+        old = torch.where(self._h_valid, self._h_stamp, -1)
+        sorted_old, order = old.sort(dim=1)
+        pos = torch.searchsorted(sorted_old, q.stamp.contiguous()).clamp_(max=C - 1)
+        hit = (sorted_old.gather(1, pos) == q.stamp) & q.valid
+        H = self._h.shape[-1]
+        h = self._h.gather(1, order.gather(1, pos)[..., None].expand(P, C, H))
+        miss = q.valid & ~hit
+        n = int(miss.sum(1).max())
+        if n:
+            idx = torch.argsort((~miss).to(torch.int8), dim=1, stable=True)[:, :n]  # misses first
+            hm = sim.embed(q.obs.gather(1, idx[..., None].expand(P, n, q.obs_dim)))
+            keep = miss.gather(1, idx)[..., None]
+            rows = torch.where(keep, hm, h.gather(1, idx[..., None].expand(P, n, H)))
+            h.scatter_(1, idx[..., None].expand(P, n, H), rows)
+            self.n_new_embeds += int(miss.sum())
+        return h
+
+    def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
+        q, sim = self.queue, self.similarity
+        key = (q.version, sim.version, q.obs.device)
+        if key != self._cache_key or self._penalty is None:
+            with torch.no_grad():
+                h = self._embed_entries()
+                sim.update_bandwidth(h, q.valid)
+                self._keys = sim.prepare_embedded(h)
+                self._penalty = action_penalty_table(q.action, q.valid)
+                self._h, self._h_stamp, self._h_valid = h, q.stamp.clone(), q.valid.clone()
+                self._h_version = sim.version
+            self._cache_key = key
+        return self._keys, self._penalty

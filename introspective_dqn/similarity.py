@@ -27,10 +27,12 @@ tile-overlap similarity only has to implement these two methods.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
 
-__all__ = ["Similarity", "GaussianSimilarity"]
+__all__ = ["Similarity", "GaussianSimilarity", "EmbeddingSimilarity", "TileSimilarity", "median_bandwidth"]
 
 #: Exponents below this give g = 0 exactly (avoids float32 denormals, see GaussianSimilarity).
 _UNDERFLOW = -80.0
@@ -195,3 +197,122 @@ class GaussianSimilarity(Similarity):
             return torch.where(expo > _UNDERFLOW, g, 0.0)
         g = expo.clamp_(min=_UNDERFLOW, max=0.0).exp_()
         return torch.nn.functional.threshold_(g, _G_MIN, 0.0)
+
+
+# ------------------------------------------------------------------ issue 4: neural / tile similarities
+def median_bandwidth(h: Tensor, valid: Tensor | None = None, max_points: int = 512) -> Tensor:
+    """Median heuristic, per member: the median pairwise Euclidean distance of ``h [P, N, H]``.
+
+    Uses the first ``max_points`` valid rows of each member (the queue stores its
+    best entries first).  Returns ``[P]`` float32; NaN where a member has fewer
+    than 2 valid rows; distances of 0 are clamped to 1e-6 (identical embeddings).
+    """
+    P, N, _ = h.shape
+    if valid is None:
+        valid = torch.ones(P, N, dtype=torch.bool, device=h.device)
+    m = min(N, max_points)
+    # valid rows first (stable: keeps storage order), then the first m
+    order = torch.argsort((~valid).to(torch.int8), dim=1, stable=True)[:, :m]
+    hv = h.gather(1, order[..., None].expand(P, m, h.shape[-1])).float()
+    vv = valid.gather(1, order)
+    dist = torch.cdist(hv, hv)  # [P, m, m]
+    pair = vv[:, :, None] & vv[:, None, :] & torch.ones(m, m, dtype=torch.bool, device=h.device).triu(1)
+    med = torch.nanmedian(torch.where(pair, dist, torch.nan).view(P, -1), dim=1).values
+    return torch.where(torch.isnan(med), med, med.clamp(min=1e-6))
+
+
+class EmbeddingSimilarity(Similarity):
+    """Gaussian over learned embeddings: ``exp(-|h(x) - h(y)|^2 / (2 bw^2))`` (issue 4; paper §5 future work).
+
+    Args:
+        embed: ``[P|1, N, d] -> [P|1, N, H]``, the Q-network's penultimate
+            activations under a *snapshot* of its parameters.  The owner updates
+            the snapshot and then calls :meth:`refresh` (e.g. when the target
+            network syncs); between refreshes ``embed`` must not change.
+        bandwidth: isotropic ``bw`` (> 0), or None for the median heuristic
+            (per member: the median pairwise distance of the keys' embeddings,
+            :func:`median_bandwidth`), re-estimated at every refresh.
+
+    ``prepare_keys`` / ``from_keys`` follow the :class:`Similarity` protocol on
+    raw observations (keys and queries are embedded with the same snapshot), so it
+    also works inside a plain :class:`~introspective_dqn.potential.QueuePotential`
+    (which re-embeds all keys whenever the queue changes);
+    :class:`~introspective_dqn.potential.EmbeddingQueuePotential` caches the
+    entries' embeddings instead and only embeds new entries between refreshes.
+    ``version`` (bumped by :meth:`refresh`) lets potentials notice a new snapshot.
+    """
+
+    def __init__(self, embed: Callable[[Tensor], Tensor], bandwidth: float | None = None) -> None:
+        super().__init__()
+        if bandwidth is not None and not bandwidth > 0:
+            raise ValueError(f"EmbeddingSimilarity: bandwidth must be > 0 or None, got {bandwidth}")
+        object.__setattr__(self, "embed_fn", embed)  # not a submodule: the owner holds the network
+        self.fixed_bandwidth = bandwidth
+        self.bw: Tensor | None = None if bandwidth is None else torch.tensor([float(bandwidth)])
+        self.version = 0
+        self.n_refreshes = 0
+        self._gauss = GaussianSimilarity(sigma=1.0)
+
+    def refresh(self) -> None:
+        """Declare a new embedding snapshot: cached key embeddings (and the median bandwidth) are stale."""
+        self.version += 1
+        self.n_refreshes += 1
+        if self.fixed_bandwidth is None:
+            self.bw = None
+
+    @torch.no_grad()
+    def embed(self, x: Tensor) -> Tensor:
+        return self.embed_fn(x).to(torch.float32)
+
+    def update_bandwidth(self, h: Tensor, valid: Tensor | None = None) -> None:
+        """Set the median-heuristic bandwidth from key embeddings, if not fixed and not yet set."""
+        if self.fixed_bandwidth is not None:
+            return
+        if self.bw is not None and not bool(torch.isnan(self.bw).any()):
+            return
+        self.bw = median_bandwidth(h, valid)
+
+    def _inv_bw(self, h: Tensor) -> Tensor:
+        bw = self.bw if self.bw is not None else torch.ones(1)
+        bw = torch.nan_to_num(bw.to(h.device), nan=1.0)  # < 2 keys: any bandwidth (Φ uses <= 1 entry)
+        return (1.0 / bw)[:, None, None]
+
+    def prepare_embedded(self, h: Tensor) -> tuple[Tensor, ...]:
+        """Keys from already-embedded states ``h [P|1, C, H]``."""
+        return self._gauss.prepare_keys(h * self._inv_bw(h))
+
+    def prepare_keys(self, y: Tensor) -> tuple[Tensor, ...]:
+        if y.dim() == 2:
+            y = y[None]
+        h = self.embed(y)
+        self.update_bandwidth(h)
+        return self.prepare_embedded(h)
+
+    def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
+        h = self.embed(x)
+        return self._gauss.from_keys(h * self._inv_bw(h), keys)
+
+
+class TileSimilarity(Similarity):
+    """Linear-Q analogue of eq. 1 for tile-coded Q: the fraction of tilings in which two states share a tile.
+
+    ``g(x, y) = (1/T) Σ_j [tile_j(x) = tile_j(y)]`` in ``[0, 1]`` (1 for states in
+    the same cell of every tiling): the normalised inner product of the binary
+    feature vectors, i.e. how much an update at y moves Q at x.  One broadcast
+    comparison ``[P, B, T, C]``; no loop over tiles.
+    """
+
+    def __init__(self, coder: nn.Module) -> None:
+        super().__init__()
+        self.coder = coder
+
+    def prepare_keys(self, y: Tensor) -> tuple[Tensor]:
+        if y.dim() == 2:
+            y = y[None]
+        return (self.coder(y).transpose(1, 2).contiguous(),)  # [P|1, T, C]
+
+    def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
+        kt = keys[0]
+        xi = self.coder(x)  # [P, B, T]
+        same = xi[..., None] == kt[:, None]  # [P, B, T, C]
+        return same.sum(-2, dtype=torch.int32).to(torch.float32) * (1.0 / kt.shape[-2])

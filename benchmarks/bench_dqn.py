@@ -1,0 +1,98 @@
+"""DQN frames/s: unshaped vs introspective (raw and embedding similarity) at queue capacity C.
+
+    python benchmarks/bench_dqn.py [--frames 15000] [--capacity 10000] [--repeats 1]
+
+Each case runs the real ``train_dqn`` loop (collector, transform, replay, DQNLoss) on
+CartPole-v1 with one thread; learning starts at a third of the run so both sampling and
+training are timed.  Targets (issue 4): raw ≤ 1.15× and embedding ≤ 1.3× the unshaped
+time.  ``--env-steps`` also times one-step-per-member TorchRL env stepping for the neural
+Q(λ): ``step_and_maybe_reset`` directly vs a ``Collector`` with ``frames_per_batch=P``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from introspective_dqn.config import register_configs, to_object  # noqa: E402
+from introspective_dqn.learners.dqn import train_dqn  # noqa: E402
+
+CONF = str(Path(__file__).resolve().parents[1] / "conf")
+CASES = {
+    "unshaped": ["shaping=none"],
+    "introspective/raw": ["shaping=introspective", "similarity=raw"],
+    "introspective/embedding": ["shaping=introspective", "similarity=embedding"],
+}
+
+
+def run_case(overrides: list[str], frames: int, capacity: int) -> float:
+    register_configs()
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = to_object(compose("config", overrides=[
+            "agent=dqn", "qfunction=mlp", f"train.frames={frames}", f"agent.learning_starts={frames // 3}",
+            f"shaping.capacity={capacity}", "logging.progress=false", "logging.tensorboard=false", *overrides]))
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        res = train_dqn(cfg, d)
+        wall = time.perf_counter() - t0
+    print(f"    sampling {res['time_sampling']:.1f}s training {res['time_training']:.1f}s "
+          f"refreshes {res['embedding_refreshes']}", flush=True)
+    return frames / wall
+
+
+def bench_env_steps(P: int = 4, steps: int = 2000) -> None:
+    from torchrl.collectors import Collector
+
+    from introspective_dqn.envs.torchrl_env import make_torchrl_env
+
+    env = make_torchrl_env(num_envs=P, max_steps=500, seed=0)
+    td = env.reset()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        td["action"] = env.action_spec.rand()
+        _, td = env.step_and_maybe_reset(td)
+    direct = steps / (time.perf_counter() - t0)
+    col = Collector(make_torchrl_env(num_envs=P, max_steps=500, seed=0), None, frames_per_batch=P,
+                    total_frames=P * steps)
+    t0 = time.perf_counter()
+    for _ in col:
+        pass
+    via = steps / (time.perf_counter() - t0)
+    col.shutdown()
+    print(f"env steps/s (P={P}, one step per member per call): direct {direct:.0f}, "
+          f"Collector(frames_per_batch=P) {via:.0f}  ({direct / via:.2f}x)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=15000)
+    ap.add_argument("--capacity", type=int, default=10000)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--env-steps", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    fps = {}
+    for name, ov in CASES.items():
+        print(f"{name} (C={args.capacity}, {args.frames} frames)", flush=True)
+        fps[name] = max(run_case(ov, args.frames, args.capacity) for _ in range(args.repeats))
+        print(f"  {fps[name]:.0f} frames/s", flush=True)
+    base = fps["unshaped"]
+    for name in list(CASES)[1:]:
+        target = 1.15 if name.endswith("raw") else 1.3
+        ratio = base / fps[name]
+        print(f"time ratio {name} / unshaped = {ratio:.2f}x (target <= {target}x): {'OK' if ratio <= target else 'MISS'}")
+    if args.env_steps:
+        bench_env_steps()
+
+
+if __name__ == "__main__":
+    main()

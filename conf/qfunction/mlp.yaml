@@ -1,0 +1,7 @@
+# Q-network obs -> 120 -> 84 -> A (ReLU, CleanRL); the 84 penultimate activations are "embed".
+defaults:
+  - mlp_schema
+  - _self_
+name: mlp
+hidden: [120, 84]
+alpha: 1.0e-3        # neural Q(lambda) only: SGD step size of the trace update

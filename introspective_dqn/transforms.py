@@ -1,0 +1,212 @@
+"""Introspective shaping as a TorchRL :class:`~torchrl.envs.transforms.Transform` (issue 4).
+
+:class:`IntrospectiveShaping` can be appended to any ``TransformedEnv`` with a
+flat observation and a discrete action and run under a plain
+``torchrl.collectors.Collector`` (or ``env.rollout``).  Sub-env ``k`` of the
+env's batch is population member ``k`` of the potential's queue (so a single,
+unbatched env uses a queue of population 1).  At every step ``t`` it
+
+* writes ``("next", "phi")`` = Φ(s_t, a_t) from the queue (eq. 4) — the
+  potential of the transition's *own* state-action pair;
+* writes ``("next", "phi_next")`` = Φ(s_{t+1}, â), the potential of the next
+  state where no next action is taken: ``â`` is the greedy action of ``q_fn``
+  (if given) or else the action maximising Φ(s_{t+1}, ·).  It is 0 where
+  s_{t+1} is terminal (Φ(terminal) = 0); with ``next_action="taken"`` it is only
+  computed on truncated steps (0 elsewhere), with ``"greedy"`` on every step;
+* records (s_t, a_t, r_t) in an :class:`~introspective_dqn.shaping.IntrospectionRecorder`
+  and, when sub-env k's episode ends (terminated or truncated), offers its Monte
+  Carlo returns to member k's queue (Alg. 1 lines 18-22).  The recorder lives in
+  the transform, so trajectories crossing collector-batch boundaries are
+  recorded whole.  Φ of the finished step is computed *before* the insert, so
+  the potential is fixed within an episode.
+
+The shaping term F = γ Φ(s', a') − Φ(s, a) (``shaping_reward``; Φ(terminal) = 0,
+truncation is not terminal) depends on the *next* action a', which a transform
+only sees one step later.  Two exact choices (``shaping.next_action``):
+
+* ``"greedy"``: a' = â (the greedy action of ``q_fn`` in s', chosen at collection
+  time).  The transform then also writes ``("next", "shaping")`` and
+  ``("next", "shaped_reward")`` = r + F on every step;
+* ``"taken"`` (default): a' = the action actually taken in s' (the next step's
+  ``("next", "phi")``), and â at a truncation, where no action is taken in s'.
+  F of step t is complete once step t+1 is collected; :func:`taken_shaping`
+  computes it along a trajectory and :class:`TakenShapingStream` does it over a
+  stream of collector batches, holding back each batch's last step until the
+  next batch arrives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
+
+__all__ = ["IntrospectiveShaping", "taken_shaping", "TakenShapingStream"]
+
+PHI = "phi"
+PHI_NEXT = "phi_next"
+SHAPING = "shaping"
+SHAPED_REWARD = "shaped_reward"
+
+
+class IntrospectiveShaping(Transform):
+    """Attach Φ(s_t, a_t) to each step and keep the introspection queue up to date.
+
+    Args:
+        potential: ``phi(obs [P, B, d], action [P, B]) -> [P, B]``, e.g. a
+            :class:`~introspective_dqn.potential.QueuePotential` over ``recorder.queue``.
+        recorder: the episode recorder feeding the queue (None: the potential is
+            static, e.g. RLfD).
+        gamma: discount of F.
+        n_actions: number of discrete actions.
+        next_action: ``"taken"`` or ``"greedy"`` (see the module docstring).
+        q_fn: ``obs [..., d] -> Q [..., A]`` for the greedy â (None: argmax of Φ).
+        obs_key, action_key: where the (flat) observation and the action live;
+            the action may be an index or one-hot.
+    """
+
+    def __init__(
+        self,
+        potential,
+        recorder: IntrospectionRecorder | None,
+        gamma: float,
+        n_actions: int,
+        next_action: str = "taken",
+        q_fn: Callable[[Tensor], Tensor] | None = None,
+        obs_key: str = "observation",
+        action_key: str = "action",
+    ) -> None:
+        if next_action not in ("taken", "greedy"):
+            raise ValueError(f"IntrospectiveShaping: next_action must be taken|greedy, got {next_action!r}")
+        super().__init__(in_keys=[obs_key], out_keys=[PHI, PHI_NEXT])
+        self.potential = potential
+        self.recorder = recorder
+        self.gamma = float(gamma)
+        self.n_actions = int(n_actions)
+        self.next_action = next_action
+        self.q_fn = q_fn
+        self.obs_key, self.action_key = obs_key, action_key
+
+    # ---------------------------------------------------------------- helpers
+    def _flat(self, x: Tensor, batch: torch.Size, trailing: int) -> Tensor:
+        P = batch.numel()
+        return x.reshape(P, *x.shape[len(batch):]) if trailing else x.reshape(P)
+
+    def _action_index(self, a: Tensor, batch: torch.Size) -> Tensor:
+        if a.dim() > len(batch):  # one-hot [..., A]
+            a = a.reshape(batch.numel(), -1).argmax(-1)
+        return a.reshape(batch.numel()).long()
+
+    def _bootstrap_action(self, obs: Tensor) -> Tensor:
+        """â in s' ``[P, d] -> [P]``: greedy w.r.t. ``q_fn``, else argmax_a Φ(s', a)."""
+        if self.q_fn is not None:
+            with torch.no_grad():
+                return self.q_fn(obs).argmax(-1)
+        P, A = obs.shape[0], self.n_actions
+        acts = torch.arange(A, device=obs.device).expand(P, A)
+        return self.potential.phi(obs[:, None, :].expand(P, A, obs.shape[-1]), acts).argmax(-1)
+
+    def _phi(self, obs: Tensor, action: Tensor) -> Tensor:
+        return self.potential.phi(obs[:, None, :], action[:, None])[:, 0]
+
+    # ------------------------------------------------------------------- step
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        batch = next_tensordict.batch_size
+        obs = self._flat(tensordict.get(self.obs_key), batch, 1).float()
+        act = self._action_index(tensordict.get(self.action_key), batch)
+        nobs = self._flat(next_tensordict.get(self.obs_key), batch, 1).float()
+        rew = next_tensordict.get("reward").reshape(batch.numel())
+        term = next_tensordict.get("terminated").reshape(batch.numel())
+        trunc = next_tensordict.get("truncated").reshape(batch.numel()) & ~term
+        done = term | trunc
+
+        phi = self._phi(obs, act)
+        if self.next_action == "greedy" or bool(trunc.any()):
+            phi_next = self._phi(nobs, self._bootstrap_action(nobs))
+            phi_next = torch.where(term | (~trunc if self.next_action == "taken" else torch.zeros_like(term)),
+                                   torch.zeros_like(phi_next), phi_next)
+        else:
+            phi_next = torch.zeros_like(phi)
+        if self.recorder is not None:
+            self.recorder.record(obs, act, rew.float())  # Alg. 1 line 14
+            if bool(done.any()):
+                self.recorder.end_episodes(done)  # Alg. 1 lines 18-22 (after Φ of this step)
+        shape = (*batch, 1)
+        next_tensordict.set(PHI, phi.reshape(shape))
+        next_tensordict.set(PHI_NEXT, phi_next.reshape(shape))
+        if self.next_action == "greedy":
+            f = shaping_reward(phi, phi_next, self.gamma, term)
+            next_tensordict.set(SHAPING, f.reshape(shape))
+            next_tensordict.set(SHAPED_REWARD, (rew + f).reshape(shape).to(next_tensordict.get("reward").dtype))
+        return next_tensordict
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch = tensordict_reset.batch_size
+        if self.recorder is not None:  # a reset without a done drops the partial episode
+            mask = None if tensordict is None else tensordict.get("_reset", None)
+            if mask is None:
+                self.recorder.reset()
+            else:
+                self.recorder.reset(mask.reshape(batch.numel()).to(self.recorder.length.device))
+        zeros = torch.zeros((*batch, 1), dtype=torch.float32, device=tensordict_reset.device)
+        for key in self._keys():
+            tensordict_reset.set(key, zeros.clone())
+        return tensordict_reset
+
+    def _keys(self) -> list[str]:
+        return [PHI, PHI_NEXT] + ([SHAPING, SHAPED_REWARD] if self.next_action == "greedy" else [])
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = (*observation_spec.shape, 1)
+        for key in self._keys():
+            observation_spec[key] = Unbounded(shape=shape, dtype=torch.float32, device=observation_spec.device)
+        return observation_spec
+
+
+def taken_shaping(traj: TensorDictBase, gamma: float) -> Tensor:
+    """F_t (``[..., T-1, 1]``) with a' = the next action taken, for steps 0..T-2 of ``traj [..., T]``.
+
+    ``traj`` is consecutive steps of the same sub-envs (a collector batch).  For
+    step t: a non-final step uses the next step's ``("next", "phi")`` = Φ(s_{t+1},
+    a_{t+1}); a terminated step uses 0; a truncated step uses ``("next", "phi_next")``.
+    """
+    phi = traj.get(("next", PHI))
+    nxt = torch.where(traj.get(("next", "done"))[..., :-1, :], traj.get(("next", PHI_NEXT))[..., :-1, :],
+                      phi[..., 1:, :])
+    term = traj.get(("next", "terminated"))[..., :-1, :]
+    return shaping_reward(phi[..., :-1, :], nxt, gamma, term)
+
+
+class TakenShapingStream:
+    """Completes F (``next_action="taken"``) over a stream of ``[N, T]`` collector batches.
+
+    ``push(batch)`` returns the steps whose F is now known — the previous batch's
+    held-back last step followed by all but the last step of ``batch`` — with
+    ``("next", "shaping")`` and ``("next", "shaped_reward")`` = r + F set; the last
+    step is held until the next call (it needs the next step's Φ).
+    """
+
+    def __init__(self, gamma: float) -> None:
+        self.gamma = float(gamma)
+        self.pending: TensorDictBase | None = None
+
+    def push(self, batch: TensorDictBase) -> TensorDictBase:
+        import tensordict
+
+        seq = batch if self.pending is None else tensordict.cat([self.pending, batch], dim=-1)
+        self.pending = batch[..., -1:].clone()
+        out = seq[..., :-1].clone()
+        f = taken_shaping(seq, self.gamma)
+        out.set(("next", SHAPING), f)
+        out.set(("next", SHAPED_REWARD), out.get(("next", "reward")) + f.to(out.get(("next", "reward")).dtype))
+        return out

@@ -1,0 +1,87 @@
+"""Neural Watkins Q(λ): the trace update by hand, member independence, the CLI."""
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from introspective_dqn.learners.q_lambda_neural import NeuralWatkinsQLambda
+from introspective_dqn.qfunctions.mlp import MLPQ
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def nets(P, seed=0):
+    out = []
+    for k in range(P):
+        torch.manual_seed(seed + k)
+        out.append(MLPQ(2, 2, [3]))
+    return out
+
+
+def test_trace_update_matches_hand_computation():
+    g, lam, alpha = 0.9, 0.8, 0.1
+    ref = copy.deepcopy(nets(1)[0])
+    agent = NeuralWatkinsQLambda(nets(1), g, lam, alpha, 0.0, [0])
+    steps = [  # obs, action, reward, next obs, term, cut, shaping
+        (torch.tensor([0.3, -0.2]), 1, 1.0, torch.tensor([0.1, 0.4]), False, False, 0.25),
+        (torch.tensor([0.1, 0.4]), 0, 0.5, torch.tensor([-0.3, 0.2]), False, True, -0.1),
+        (torch.tensor([-0.3, 0.2]), 1, 2.0, torch.tensor([0.0, 0.0]), True, False, 0.0),
+    ]
+    e = {n: torch.zeros_like(p) for n, p in ref.named_parameters()}
+    for obs, a, r, nobs, term, cut, f in steps:
+        # by hand: δ = r + F + γ(1-term) max Q(s') - Q(s,a); e = γλe + ∇Q(s,a); θ += αδe; cut → e = 0
+        with torch.no_grad():
+            qn = 0.0 if term else float(ref(nobs).max())
+        ref.zero_grad()
+        qsa = ref(obs)[a]
+        qsa.backward()
+        delta = r + f + g * qn - float(qsa.detach())
+        with torch.no_grad():
+            for n, p in ref.named_parameters():
+                e[n] = g * lam * e[n] + p.grad
+                p.add_(alpha * delta * e[n])
+                if cut:
+                    e[n].zero_()
+        d = agent.update(obs[None], torch.tensor([a]), torch.tensor([r]),
+                         agent.q_values(nobs[None]).amax(-1), torch.tensor([term]), torch.tensor([cut]),
+                         torch.tensor([f]))
+        torch.testing.assert_close(float(d[0]), delta, atol=1e-5, rtol=1e-5)
+        for n, p in ref.named_parameters():
+            torch.testing.assert_close(agent.params[n][0], p.detach(), atol=1e-6, rtol=1e-5)
+            torch.testing.assert_close(agent.traces[n][0], e[n], atol=1e-6, rtol=1e-5)
+
+
+def test_members_stay_independent():
+    def run(obs1_scale):
+        agent = NeuralWatkinsQLambda(nets(2), 0.99, 0.9, 0.05, 0.1, [0, 1])
+        torch.manual_seed(5)
+        for _ in range(5):
+            obs = torch.randn(2, 2)
+            obs[1] *= obs1_scale  # member 1's data differs between the two runs
+            nobs = torch.randn(2, 2)
+            agent.update(obs, torch.tensor([0, 1]), torch.tensor([1.0, 3.0 * obs1_scale]),
+                         agent.q_values(nobs).amax(-1), torch.tensor([False, False]),
+                         torch.tensor([False, obs1_scale > 1]))
+        return agent.params
+
+    a, b = run(1.0), run(7.0)
+    for k in a:
+        torch.testing.assert_close(a[k][0], b[k][0], rtol=0, atol=0)
+        assert not torch.allclose(a[k][1], b[k][1])
+
+
+def test_cli_neural_q_lambda(tmp_path):
+    out = tmp_path / "ql"
+    res = subprocess.run([sys.executable, "-m", "introspective_dqn.train", "env=cartpole", "agent=q_lambda",
+                          "qfunction=mlp", "shaping=introspective", "train.episodes=3", "population=2",
+                          "logging.progress=false", f"hydra.run.dir={out}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = (out / "metrics.csv").read_text().splitlines()
+    from introspective_dqn.monitor import METRIC_COLUMNS
+
+    assert rows[0].split(",") == list(METRIC_COLUMNS)
+    assert len(rows) == 1 + 2 * 3

@@ -1,0 +1,94 @@
+"""Embedding similarity (cached queue embeddings, refresh on target sync) and tile similarity."""
+
+import copy
+
+import torch
+
+from introspective_dqn.potential import EmbeddingQueuePotential, QueuePotential
+from introspective_dqn.qfunctions.mlp import make_mlp_qnet
+from introspective_dqn.qfunctions.tile import TileCoder
+from introspective_dqn.queue import ExperienceQueue
+from introspective_dqn.similarity import (
+    EmbeddingSimilarity,
+    GaussianSimilarity,
+    TileSimilarity,
+    median_bandwidth,
+)
+
+
+def setup(bandwidth=None):
+    torch.manual_seed(0)
+    trunk = make_mlp_qnet(4, 2, [16, 8])[0].module
+    snap = copy.deepcopy(trunk).requires_grad_(False)
+    sim = EmbeddingSimilarity(snap, bandwidth=bandwidth)
+    q = ExperienceQueue(64, 4, 1)
+    q.insert(torch.randn(1, 40, 4), torch.randint(0, 2, (1, 40)), torch.rand(1, 40))
+    return trunk, snap, sim, q, EmbeddingQueuePotential(q, sim, rho=1.0)
+
+
+def test_cache_only_refreshes_on_refresh_and_matches_fresh_forward():
+    trunk, snap, sim, q, pot = setup()
+    pot.phi(torch.randn(1, 3, 4), torch.zeros(1, 3, dtype=torch.long))
+    torch.testing.assert_close(pot.embeddings(), trunk(q.obs))
+    assert pot.n_full_embeds == 1
+    with torch.no_grad():  # the online net moves (gradient steps between syncs)
+        for p in trunk.parameters():
+            p.add_(0.5)
+    h_before = pot.embeddings().clone()
+    pot.phi(torch.randn(1, 3, 4), torch.zeros(1, 3, dtype=torch.long))
+    torch.testing.assert_close(pot.embeddings(), h_before)  # not refreshed between syncs
+    assert not torch.allclose(trunk(q.obs), h_before)
+    snap.load_state_dict(trunk.state_dict())  # the sync
+    sim.refresh()
+    torch.testing.assert_close(pot.embeddings(), trunk(q.obs))  # fresh forward right after a refresh
+    assert pot.n_full_embeds == 2 and sim.n_refreshes == 1
+
+
+def test_new_entries_embedded_incrementally_with_the_snapshot():
+    trunk, snap, sim, q, pot = setup()
+    pot.embeddings()
+    q.insert(torch.randn(1, 30, 4), torch.randint(0, 2, (1, 30)), torch.rand(1, 30) + 0.5)  # evicts 6, adds 30
+    h = pot.embeddings()
+    assert pot.n_full_embeds == 1 and pot.n_new_embeds == 30
+    torch.testing.assert_close(h[q.valid], snap(q.obs)[q.valid])
+
+
+def test_phi_equals_plain_queue_potential_with_the_same_similarity():
+    trunk, snap, sim, q, pot = setup(bandwidth=0.7)
+    x, a = torch.randn(1, 5, 4), torch.randint(0, 2, (1, 5))
+    ref = QueuePotential(q, EmbeddingSimilarity(snap, bandwidth=0.7), rho=1.0)
+    torch.testing.assert_close(pot.phi(x, a), ref.phi(x, a))
+    h, hq = snap(x), snap(q.obs)
+    g = torch.exp(-torch.cdist(h, hq) ** 2 / (2 * 0.7 ** 2))
+    w = torch.where(q.action[:, None, :] == a[..., None], g * q.q[:, None, :], -torch.inf).amax(-1)
+    torch.testing.assert_close(pot.phi(x, a), w, atol=1e-5, rtol=1e-4)
+
+
+def test_median_heuristic():
+    h = torch.tensor([[[0.0, 0.0], [3.0, 4.0], [6.0, 8.0], [9.0, 9.0]]])
+    valid = torch.tensor([[True, True, True, False]])
+    torch.testing.assert_close(median_bandwidth(h, valid), torch.tensor([5.0]))  # distances 5, 10, 5
+    trunk, snap, sim, q, pot = setup()
+    pot.embeddings()
+    torch.testing.assert_close(sim.bw, median_bandwidth(snap(q.obs), q.valid))
+
+
+def test_tile_similarity_is_fraction_of_shared_tiles():
+    coder = TileCoder([-1.0, -1.0], [1.0, 1.0], n_tilings=8, bins=4)
+    sim = TileSimilarity(coder)
+    x, y = torch.rand(2, 3, 2) * 2 - 1, torch.rand(2, 5, 2) * 2 - 1
+    g = sim(x, y)
+    ix, iy = coder(x), coder(y)
+    for p in range(2):
+        for b in range(3):
+            for c in range(5):
+                want = len(set(ix[p, b].tolist()) & set(iy[p, c].tolist())) / 8
+                assert abs(float(g[p, b, c]) - want) < 1e-6
+    assert torch.all(sim(y, y).diagonal(dim1=1, dim2=2) == 1)
+
+
+def test_gaussian_similarity_unchanged_by_version_key():
+    q = ExperienceQueue(8, 2, 1)
+    q.insert(torch.zeros(1, 2, 2), torch.zeros(1, 2, dtype=torch.long), torch.ones(1, 2))
+    pot = QueuePotential(q, GaussianSimilarity(sigma=1.0))
+    assert float(pot.phi(torch.zeros(1, 1, 2), torch.zeros(1, 1, dtype=torch.long))) == 1.0
