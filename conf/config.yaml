@@ -16,6 +16,7 @@ threads: 1
 demos: null
 resume: true        # continue from checkpoint.pt in hydra.run.dir if present
 overwrite: false    # with resume=false, allow reusing a run dir that holds a run
+objective: null     # summary key returned to sweepers (e.g. mean_last100_return for Optuna)
 
 train:
   episodes: 200

@@ -310,6 +310,9 @@ class Config:
     resume: bool = True
     #: with resume=false, allow reusing a run directory that already holds a run
     overwrite: bool = False
+    #: key of the run summary returned to Hydra (a float, for sweepers such as Optuna),
+    #: e.g. mean_last100_return; None returns the whole summary
+    objective: str | None = None
 
     def __post_init__(self):
         _check(self.population >= 1, f"population must be >= 1, got {self.population}")

@@ -29,6 +29,7 @@ METRIC_COLUMNS = (
     "shaped_return",
     "length",
     "wall_time",
+    "interrupted",
 )
 
 
@@ -79,12 +80,18 @@ class RunMonitor:
         shaped_return: Sequence[float],
         length: Sequence[int],
         step: int,
+        interrupted: Sequence[int] | None = None,
     ) -> None:
-        """Append finished episodes (one row each) and flush."""
+        """Append finished episodes (one row each) and flush.
+
+        ``interrupted`` marks episodes cut short by an emulator restart (1) — not finished by
+        the environment, so analyses can drop them.
+        """
         wall = round(time.perf_counter() - self._t0, 3)
-        rows = zip(member, seed, episode, env_steps, ret, shaped_return, length, strict=True)
-        for m, s, e, n, r, sr, ln in rows:
-            self._csv.writerow((m, s, e, n, _fmt(r), _fmt(sr), ln, wall))
+        flags = interrupted if interrupted is not None else [0] * len(member)
+        rows = zip(member, seed, episode, env_steps, ret, shaped_return, length, flags, strict=True)
+        for m, s, e, n, r, sr, ln, f in rows:
+            self._csv.writerow((m, s, e, n, _fmt(r), _fmt(sr), ln, wall, int(f)))
         self._fh.flush()
         self.rows_written += len(member)
         if self.writer is not None and len(member):

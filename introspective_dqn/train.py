@@ -25,9 +25,15 @@ import hydra
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from introspective_dqn.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from introspective_dqn.checkpoint import (
+    CHECKPOINT_NAME,
+    checkpoint_path,
+    load_checkpoint,
+    save_checkpoint,
+)
 from introspective_dqn.config import Config, ConfigError, register_configs, to_object
 from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos
 from introspective_dqn.envs.cartpole import PopulationCartPole
@@ -214,7 +220,7 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     ep_start = np.zeros(P, dtype=np.int64)  # all members step in lockstep: env steps = agent.t
     lengths: list[list[int]] = [[] for _ in range(P)]
     returns: list[list[float]] = [[] for _ in range(P)]
-    abs_td = torch.zeros((), dtype=torch.float64, device=dev)
+    abs_td = torch.zeros(P, dtype=torch.float64, device=dev)  # Σ|δ| per member since the last log
     ep_abs_f = torch.zeros(P, dtype=torch.float64, device=dev)
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
@@ -223,6 +229,7 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     action, _ = agent.act(qfn.values(idx))
     phi = phi_of(potential, obs, action) if potential is not None else None
     last_log_step = 0
+    n_restarts = 0
 
     def snapshot(finished: bool = False, summary: dict | None = None) -> dict:
         """Every piece of state, so that a resumed run continues bit for bit."""
@@ -277,107 +284,123 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     t_start = last_log_t = time.perf_counter()
     stopped_early = False
     every = cfg.train.checkpoint_every
-    with GracefulExit() as stop:
-        while True:
-            # ENV STEP: Alg. 1 lines 10-11
-            next_np, rew_np, term_np, trunc_np, _ = env.step(action.cpu().numpy())
-            done_np = term_np | trunc_np
-            next_obs = torch.from_numpy(next_np).to(dev, torch.float32)
-            reward = torch.from_numpy(rew_np).to(dev, torch.float32)
-            term = torch.from_numpy(term_np).to(dev)
+    try:
+        with GracefulExit() as stop:
+            while True:
+                # ENV STEP: Alg. 1 lines 10-11
+                next_np, rew_np, term_np, trunc_np, info = env.step(action.cpu().numpy())
+                done_np = term_np | trunc_np
+                restart_np = info.get("_emulator_restart") if info else None  # envs/faults.py
+                next_obs = torch.from_numpy(next_np).to(dev, torch.float32)
+                reward = torch.from_numpy(rew_np).to(dev, torch.float32)
+                term = torch.from_numpy(term_np).to(dev)
 
-            # ALGO LOGIC: Alg. 1 line 12, choose a' in s'
-            idx_next = qfn.features(next_obs)
-            q_next = qfn.values(idx_next)
-            action_next, exploratory = agent.act(q_next)
+                # ALGO LOGIC: Alg. 1 line 12, choose a' in s'
+                idx_next = qfn.features(next_obs)
+                q_next = qfn.values(idx_next)
+                action_next, exploratory = agent.act(q_next)
 
-            # ALGO LOGIC: shaping F = γ Φ(s', a') (1 − terminal) − Φ(s, a); Φ(s, a) is last
-            # step's Φ(s', a'), and Φ is fixed within an episode (the queue changes between)
-            if potential is not None:
-                phi_next = phi_of(potential, next_obs, action_next)
-                shaping = shaping_reward(phi, phi_next, a.gamma, term)
-            else:
-                shaping = None
-            if recorder is not None:
-                recorder.record(obs, action, reward)  # Alg. 1 line 14: SC ← (s_t, a_t, r_t)
-
-            # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) update (the trace is cut after an
-            # exploratory a' and at episode end)
-            any_done = bool(done_np.any())
-            cut = exploratory | torch.from_numpy(done_np).to(dev) if any_done else exploratory
-            delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping)
-
-            ep_return += reward
-            if shaping is None:
-                ep_shaped += reward
-            else:
-                ep_shaped += reward + shaping
-                ep_abs_f += shaping.abs()
-            abs_td += torch.linalg.vector_norm(delta, 1)
-            t = agent.t
-
-            if any_done:
-                done = torch.from_numpy(done_np).to(dev)
-                # episode bookkeeping: one metrics.csv row per finished episode
-                finished = np.flatnonzero(done_np)
-                rec = finished if n_episodes is None else finished[ep_count[finished] < n_episodes]
-                if rec.size:
-                    lens = t - ep_start[rec]
-                    monitor.episodes(rec.tolist(), (cfg.seed + rec).tolist(), ep_count[rec].tolist(),
-                                     [t] * rec.size, ep_return.cpu().numpy()[rec].tolist(),
-                                     ep_shaped.cpu().numpy()[rec].tolist(), lens.tolist(), step=t)
-                    rets = ep_return.cpu().numpy()[rec]
-                    for m, ln, rt in zip(rec.tolist(), lens.tolist(), rets.tolist(), strict=True):
-                        lengths[m].append(ln)
-                        returns[m].append(rt)
-                    if n_episodes is not None:
-                        bar.update(rec.size)
-                    if potential is not None:
-                        monitor.scalar("shaping/mean_abs_F", float((ep_abs_f.cpu().numpy()[rec] / lens).mean()), t)
+                # ALGO LOGIC: shaping F = γ Φ(s', a') (1 − terminal) − Φ(s, a); Φ(s, a) is last
+                # step's Φ(s', a'), and Φ is fixed within an episode (the queue changes between)
+                if potential is not None:
+                    phi_next = phi_of(potential, next_obs, action_next)
+                    shaping = shaping_reward(phi, phi_next, a.gamma, term)
+                else:
+                    shaping = None
                 if recorder is not None:
-                    # ALGO LOGIC: Alg. 1 lines 18-22: MC returns (eq. 3), FILTER into the queue
-                    recorder.end_episodes(done)
-                ep_count[finished] += 1
-                if potential is not None and cfg.shaping.rho_schedule != "constant":
-                    potential.rho = rho_at(cfg.shaping, torch.from_numpy(ep_count)).to(dev)
-                ep_start[finished] = t
-                ep_return.masked_fill_(done, 0.0)
-                ep_shaped.masked_fill_(done, 0.0)
-                ep_abs_f.masked_fill_(done, 0.0)
-                # reset the finished members and choose their first action (Alg. 1 lines 6-7)
-                reset_np, _ = env.reset(options={"reset_mask": done_np})
-                next_obs = torch.where(done[:, None], torch.from_numpy(reset_np).to(dev, torch.float32), next_obs)
-                idx_next = torch.where(done[:, None], qfn.features(next_obs), idx_next)
-                a0, _ = agent.act(qfn.values(idx_next), purpose=WatkinsQLambda._RESET_ACTION)
-                action_next = torch.where(done, a0, action_next)
-                if potential is not None:  # Φ(s_0, a_0) of the new episodes, under the updated queue
-                    phi_next = torch.where(done, phi_of(potential, next_obs, action_next), phi_next)
+                    recorder.record(obs, action, reward)  # Alg. 1 line 14: SC ← (s_t, a_t, r_t)
 
-            obs, idx, action = next_obs, idx_next, action_next
-            if potential is not None:
-                phi = phi_next
+                # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) update (the trace is cut after an
+                # exploratory a' and at episode end)
+                any_done = bool(done_np.any())
+                cut = exploratory | torch.from_numpy(done_np).to(dev) if any_done else exploratory
+                skip = None
+                if restart_np is not None and restart_np.any():  # an emulator was rebuilt: no real transition
+                    skip = torch.from_numpy(restart_np).to(dev)
+                    n_restarts += int(restart_np.sum())
+                    monitor.scalar("env/emulator_restarts", n_restarts, agent.t)
+                delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping, skip=skip)
 
-            if n_episodes is None:
-                bar.update(P)
-            if t - last_log_step >= cfg.logging.log_every:
-                now = time.perf_counter()
-                monitor.scalar("charts/SPS", P * (t - last_log_step) / (now - last_log_t), t)
-                monitor.scalar("losses/td_error", float(abs_td) / (P * (t - last_log_step)), t)
-                monitor.scalar("charts/epsilon", agent.epsilon, t)
-                if queue is not None:
-                    log_queue(monitor, queue, t)
-                abs_td.zero_()
-                last_log_t, last_log_step = now, t
+                ep_return += reward
+                if shaping is None:
+                    ep_shaped += reward
+                else:
+                    ep_shaped += reward + shaping
+                    ep_abs_f += shaping.abs()
+                abs_td += delta.abs()
+                t = agent.t
 
-            if n_episodes is not None and any_done and ep_count.min() >= n_episodes:
-                break
-            if max_frames is not None and t >= max_frames:
-                break
-            if stop.requested:
-                stopped_early = True
-                break
-            if every is not None and t % every == 0:
-                save_checkpoint(out_dir, snapshot())
+                if any_done:
+                    check_finite(abs_td, seeds, t, out_dir)
+                    done = torch.from_numpy(done_np).to(dev)
+                    # episode bookkeeping: one metrics.csv row per finished episode
+                    finished = np.flatnonzero(done_np)
+                    rec = finished if n_episodes is None else finished[ep_count[finished] < n_episodes]
+                    if rec.size:
+                        lens = t - ep_start[rec]
+                        monitor.episodes(rec.tolist(), (cfg.seed + rec).tolist(), ep_count[rec].tolist(),
+                                         [t] * rec.size, ep_return.cpu().numpy()[rec].tolist(),
+                                         ep_shaped.cpu().numpy()[rec].tolist(), lens.tolist(), step=t,
+                                         interrupted=None if skip is None else restart_np[rec].tolist())
+                        rets = ep_return.cpu().numpy()[rec]
+                        for m, ln, rt in zip(rec.tolist(), lens.tolist(), rets.tolist(), strict=True):
+                            lengths[m].append(ln)
+                            returns[m].append(rt)
+                        if n_episodes is not None:
+                            bar.update(rec.size)
+                        if potential is not None:
+                            monitor.scalar("shaping/mean_abs_F", float((ep_abs_f.cpu().numpy()[rec] / lens).mean()), t)
+                    if recorder is not None:
+                        if skip is not None:  # a half episode never enters the queue
+                            recorder.reset(members=skip)
+                        # ALGO LOGIC: Alg. 1 lines 18-22: MC returns (eq. 3), FILTER into the queue
+                        recorder.end_episodes(done)
+                    ep_count[finished] += 1
+                    if potential is not None and cfg.shaping.rho_schedule != "constant":
+                        potential.rho = rho_at(cfg.shaping, torch.from_numpy(ep_count)).to(dev)
+                    ep_start[finished] = t
+                    ep_return.masked_fill_(done, 0.0)
+                    ep_shaped.masked_fill_(done, 0.0)
+                    ep_abs_f.masked_fill_(done, 0.0)
+                    # reset the finished members and choose their first action (Alg. 1 lines 6-7)
+                    reset_np, _ = env.reset(options={"reset_mask": done_np})
+                    next_obs = torch.where(done[:, None], torch.from_numpy(reset_np).to(dev, torch.float32), next_obs)
+                    idx_next = torch.where(done[:, None], qfn.features(next_obs), idx_next)
+                    a0, _ = agent.act(qfn.values(idx_next), purpose=WatkinsQLambda._RESET_ACTION)
+                    action_next = torch.where(done, a0, action_next)
+                    if potential is not None:  # Φ(s_0, a_0) of the new episodes, under the updated queue
+                        phi_next = torch.where(done, phi_of(potential, next_obs, action_next), phi_next)
+
+                obs, idx, action = next_obs, idx_next, action_next
+                if potential is not None:
+                    phi = phi_next
+
+                if n_episodes is None:
+                    bar.update(P)
+                if t - last_log_step >= cfg.logging.log_every:
+                    now = time.perf_counter()
+                    monitor.scalar("charts/SPS", P * (t - last_log_step) / (now - last_log_t), t)
+                    check_finite(abs_td, seeds, t, out_dir)
+                    monitor.scalar("losses/td_error", float(abs_td.sum()) / (P * (t - last_log_step)), t)
+                    monitor.scalar("charts/epsilon", agent.epsilon, t)
+                    if queue is not None:
+                        log_queue(monitor, queue, t)
+                    abs_td.zero_()
+                    last_log_t, last_log_step = now, t
+
+                if n_episodes is not None and any_done and ep_count.min() >= n_episodes:
+                    break
+                if max_frames is not None and t >= max_frames:
+                    break
+                if stop.requested:
+                    stopped_early = True
+                    break
+                if every is not None and t % every == 0:
+                    save_checkpoint(out_dir, snapshot())
+    except BaseException:
+        bar.close()
+        monitor.close()  # rows of finished episodes are already flushed; keep them
+        raise
     bar.close()
     elapsed = time.perf_counter() - t_start
     summary = summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
@@ -387,6 +410,25 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
         print(f"checkpoint written to {path}; run the same command to resume")
     monitor.close()
     return summary
+
+
+class NonFiniteError(UserError):
+    """A member's TD error (hence Q, the weights, Φ or the reward) became NaN or infinite."""
+
+
+def check_finite(abs_td: torch.Tensor, seeds: list[int], t: int, out_dir: str) -> None:
+    """Stop the run, naming the member, the step and the last good checkpoint, if any |δ| is not finite.
+
+    δ contains Q(s, a), max Q(s′), r and F, so a NaN or inf in any of them shows here; the check
+    runs at every episode end and every log step (it reads a value the loop keeps anyway).
+    """
+    bad = ~torch.isfinite(abs_td)
+    if bool(bad.any()):
+        m = int(torch.nonzero(bad)[0, 0])
+        ckpt = checkpoint_path(out_dir)
+        last = ckpt if os.path.exists(ckpt) else "none (set train.checkpoint_every)"
+        raise NonFiniteError(f"non-finite TD error (Q, weights, Φ or reward) in member {m} (seed {seeds[m]}) "
+                             f"by env step {t}; last good checkpoint: {last}")
 
 
 def log_queue(monitor: RunMonitor, queue: ExperienceQueue, step: int) -> None:
@@ -477,11 +519,15 @@ def _check_out_dir(out_dir: str) -> None:
 @hydra.main(version_base=None, config_path="../conf", config_name="config")
 def _hydra_main(dcfg: DictConfig) -> dict:
     try:
-        return _run(dcfg)
+        result = _run(dcfg)
     except (ConfigError, UserError) as e:
-        # raised inside the job: exit here (SystemExit passes through Hydra untouched)
+        if HydraConfig.get().mode == RunMode.MULTIRUN:
+            raise  # let the launcher record a failed job; main() still prints one line
+        # a single run: exit here (SystemExit passes through Hydra untouched)
         print(f"error: {_one_line(e)}", file=sys.stderr)
         raise SystemExit(2) from None
+    objective = dcfg.get("objective")
+    return float(result[objective]) if objective else result
 
 
 def _run(dcfg: DictConfig) -> dict:
@@ -537,6 +583,10 @@ def main() -> None:
         _hydra_main()
     except (ConfigError, UserError, HydraException, OmegaConfBaseException) as e:
         print(f"error: {_one_line(e)}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as e:  # e.g. Hydra cannot create or write the run directory
+        where = f": {e.filename}" if e.filename else ""
+        print(f"error: {e.strerror or e}{where}", file=sys.stderr)
         sys.exit(2)
 
 

@@ -27,14 +27,15 @@ def rows(path):
         return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(fh)]
 
 
-def interrupt(run_dir, sig, n_rows, extra=()):
+def interrupt(run_dir, sig, n_rows, extra=(), need_checkpoint=False):
     proc = subprocess.Popen([sys.executable, "-m", "introspective_dqn.train", *BASE, *extra,
                              f"hydra.run.dir={run_dir}"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     metrics = Path(run_dir) / "metrics.csv"
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
-        if metrics.exists() and len(rows(metrics)) >= n_rows:
+        ready = not need_checkpoint or (Path(run_dir) / "checkpoint.pt").exists()
+        if ready and metrics.exists() and len(rows(metrics)) >= n_rows:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the run finished before it could be interrupted"
@@ -65,10 +66,12 @@ def test_signal_then_resume_equals_uninterrupted(tmp_path, reference, sig):
 
 
 def test_hard_kill_after_periodic_checkpoint_resumes_exactly(tmp_path, reference):
-    rc, _, _ = interrupt(tmp_path, signal.SIGKILL, n_rows=50, extra=["train.checkpoint_every=300"])
+    # killed after a periodic checkpoint, with rows written after it (they must be cut back)
+    rc, _, _ = interrupt(tmp_path, signal.SIGKILL, n_rows=50, extra=["train.checkpoint_every=150"],
+                         need_checkpoint=True)
     assert rc == -signal.SIGKILL
     assert load_checkpoint(str(tmp_path)) is not None
-    res = cli(*BASE, "train.checkpoint_every=300", f"hydra.run.dir={tmp_path}")
+    res = cli(*BASE, "train.checkpoint_every=150", f"hydra.run.dir={tmp_path}")
     assert res.returncode == 0, res.stderr
     assert rows(tmp_path / "metrics.csv") == reference
 

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from introspective_dqn.monitor import METRIC_COLUMNS
@@ -194,3 +195,50 @@ def test_bad_shaping_input_is_one_line(tmp_path, args, needle):
     assert res.returncode == 2
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0], res.stderr
+
+
+def test_non_finite_guard_names_member_step_and_checkpoint(tmp_path):
+    res = run_cli("agent.alpha=1e38", "population=3", "train.episodes=50", f"hydra.run.dir={tmp_path}", *QUIET)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    assert "non-finite" in lines[0] and "member 0" in lines[0] and "env step" in lines[0]
+    assert "last good checkpoint" in lines[0]
+    for r in read_rows(tmp_path / "metrics.csv"):  # no NaN written silently
+        assert r["return"] not in ("nan", "inf") and r["shaped_return"] not in ("nan", "inf")
+
+
+def test_unwritable_output_dir_is_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    res = run_cli(f"hydra.run.dir={blocker / 'run'}", *QUIET, timeout=60)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Not a directory" in lines[0], res.stderr
+
+
+def _bad_demo(tmp_path, name, **change):
+    import numpy as np
+
+    with np.load(DEMOS) as d:
+        arrays = {k: d[k] for k in d.files}
+    for key, fn in change.items():
+        arrays[key] = fn(arrays[key])
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize(
+    "name,change,needle",
+    [
+        ("nan_obs.npz", {"obs": lambda o: np.where(np.arange(o.size).reshape(o.shape) == 7, np.nan, o)}, "'obs'"),
+        ("bad_action.npz", {"action": lambda a: np.where(np.arange(a.size) == 3, 5, a)}, "'action'"),
+    ],
+)
+def test_bad_demo_content_is_one_line(tmp_path, name, change, needle):
+    path = _bad_demo(tmp_path, name, **change)
+    res = run_cli("shaping=introspective", f"demos={path}", f"hydra.run.dir={tmp_path / 'run'}", *QUIET, timeout=60)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0] and name in lines[0], res.stderr

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from introspective_dqn.envs import mario_features as mf
+from introspective_dqn.envs.faults import RestartOnError
 
 ENV_ID = "introspective_dqn/MarioFeatures-v0"
 
@@ -420,6 +421,9 @@ def make_mario_vector_env(
     terminal flags again (no emulation). ``seeds`` (a list, or an int s giving
     s, s+1, ...) become each member's default seed for its first reset.
     ``mode``: "sync" (one process) or "async" (one process per member, fork).
+    Each member is wrapped in :class:`~introspective_dqn.envs.faults.RestartOnError`: an
+    exception in one emulator restarts that member (a truncation with
+    ``info["emulator_restart"]``), the others carry on.
     """
     if isinstance(seeds, int):
         seeds = [seeds + i for i in range(num_envs)]
@@ -427,7 +431,8 @@ def make_mario_vector_env(
         seeds = [None] * num_envs
     if len(seeds) != num_envs:
         raise ValueError(f"got {len(seeds)} seeds for {num_envs} envs")
-    fns = [partial(MarioFeaturesEnv, seed=s, **env_kwargs) for s in seeds]
+    # each member's emulator restarts on its own if it raises (envs/faults.py)
+    fns = [partial(RestartOnError, partial(MarioFeaturesEnv, seed=s, **env_kwargs)) for s in seeds]
     disabled = gym.vector.AutoresetMode.DISABLED
     if mode == "sync":
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=disabled)

@@ -15,15 +15,19 @@ Implements the online update of Algorithm 1, line 13, with eligibility traces:
 
 Truncated trace (deviation, see ``docs/deviations.md``).  A dense trace over
 16 tilings × 14 641 cells × 2 actions per member would cost a full sweep of the
-weights per step.  Instead the last K steps are kept in a ring buffer —
-(active features, action, step) — with K the smallest integer such that
-(γλ)^K < ``trace_threshold`` (capped at ``max_trace_len``).  A feature's
-replacing trace is then (γλ)^(t − t_last) where t_last is the last step the
-feature was active; older ring entries of the same feature are *not owners*
-and contribute nothing (that is what "replace" and "clear other actions"
-mean).  The only approximation is dropping traces older than K steps, whose
-coefficient is below ``trace_threshold``; with the threshold at 0 and episodes
-shorter than ``max_trace_len`` the update equals the dense one exactly (tested).
+weights per step.  Instead the last K steps are kept in a ring buffer — each
+entry holds the step's active features, their flat weight indices for the
+action taken, and their trace value e — with K the smallest integer such that
+(γλ)^K < ``trace_threshold`` (capped at ``max_trace_len``).  Every step all
+trace values are multiplied by γλ (or zeroed after a cut), the new entry gets
+e = 1, and the older entries of the features it activates get e = 0: that is
+"replace" for the same action and "clear" for the others.  The only
+approximation is dropping traces older than K steps, whose value is below
+``trace_threshold``; with the threshold at 0 and episodes shorter than
+``max_trace_len`` the update equals the dense one (tested).  A feature is
+compared with the ring entries of its own tiling only (tilings own disjoint
+index ranges; with ``hash_size`` two tilings may collide, and such collisions
+are kept as separate traces).
 
 ``alpha`` is the step size of Q(s, a): each active weight moves by
 α/n_active · δ · e (the usual tile-coding normalisation), unless
@@ -158,6 +162,7 @@ class WatkinsQLambda(nn.Module):
         terminated: torch.Tensor,
         cut: torch.Tensor,
         shaping: torch.Tensor | None = None,
+        skip: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """One online step for every member (Alg. 1 line 13); returns δ ``[P]``.
 
@@ -170,6 +175,8 @@ class WatkinsQLambda(nn.Module):
             cut: ``[P]`` bool, zero all traces after this update (a_{t+1}
                 exploratory, or the episode ended).
             shaping: ``[P]`` the shaping term F, or None.
+            skip: ``[P]`` bool, members whose transition is not real (their emulator was
+                restarted): δ is set to 0 for them, so their weights do not move.
         """
         w = self.qfn.weight.view(-1)
         t, K = self.t, self.K
@@ -178,6 +185,8 @@ class WatkinsQLambda(nn.Module):
         delta = torch.add(reward - w.take(flat).sum(-1), q_next_max, alpha=self.gamma)
         if shaping is not None:
             delta = delta + shaping
+        if skip is not None:
+            delta = delta.masked_fill(skip, 0.0)
 
         # decay every trace by γλ (or kill all after a cut), then push (s_t, a_t)
         # with trace 1: the older entries of its features are replaced (same
