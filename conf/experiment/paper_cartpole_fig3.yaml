@@ -16,7 +16,7 @@
 # demos: data/demos/cartpole_10.npz (docs/demo-format.md), located from the config directory
 # (hydra.runtime.config_sources[1] is the app's conf/, a sibling of data/), so the path works
 # from any working directory and inside every launcher's workers.
-# rho: introspective 0.2 (the paper's), RLfD 1.0, from conf/shaping/{introspective,rlfd}.yaml.
+# rho: introspective 0.2 (the paper's), RLfD 100, from conf/shaping/{introspective,rlfd}.yaml.
 # Paper settings, 1000 episodes and 30 seeds (population=30) from base/paper_cartpole.yaml; the
 # sweep runs conditions, never seeds (to split seeds: population=10 'seed=range(0,30,10)').
 # Cost: 3 jobs on 2 joblib workers, about 2 rounds of 1-2 h on this machine.

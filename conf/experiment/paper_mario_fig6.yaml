@@ -8,7 +8,7 @@
 #
 # demos: data/demos/mario_1-1_20.npz (20 episodes scoring 525-637, docs/mario.md; the paper's were
 # human, 400-650), located from the config directory so it works from any working directory.
-# Conditions (conf/experiment/condition/): plain (no shaping, no demos), rlfd (rho 1.0,
+# Conditions (conf/experiment/condition/): plain (no shaping, no demos), rlfd (rho 100,
 # sigma 0.5), introspective (rho 0.2, conf/shaping/introspective.yaml) + the demos.
 # Paper settings, 2000 episodes and 30 seeds (population=30) from base/paper_mario.yaml.
 # Cost at paper scale: like paper_mario_fig5, ~66 core-hours (3 x 30 x 2000 x ~250 steps at 190

@@ -1,6 +1,6 @@
 # @package _global_
-# Condition "introspective_rho1.0": introspective shaping with rho = 1.0 (the scale of
-# conf/shaping/rlfd.yaml). Used by paper_mario_fig5*.
+# Condition "introspective_rho1.0": introspective shaping with rho = 1.0 (five times the
+# CartPole value). Used by paper_mario_fig5*.
 defaults:
   - override /shaping: introspective
 shaping:
