@@ -6,7 +6,7 @@ stepping the same vectorised CartPole with random actions and no learning (the
 environment's own limit), and P=32 against P=1 at the same total number of
 agent-steps.  Ratios matter more than absolute figures on a noisy machine.
 
-    python benchmarks/bench_q_lambda.py [--steps 320000] [--shaping none]
+    python benchmarks/bench_q_lambda.py [--steps 320000] [--episodes 300] [--override shaping=introspective]
 """
 
 from __future__ import annotations
@@ -54,10 +54,25 @@ def learner(P: int, total_steps: int, overrides: list[str]) -> float:
     return res["agent_steps"] / dt
 
 
+def whole_run(P: int, episodes: int, overrides: list[str]) -> tuple[float, int]:
+    """Agent-steps/s over a whole P-member run of ``episodes`` episodes (episodes lengthen as
+    the agents learn, so resets get rarer than in the fixed-step measurement)."""
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        d = compose("config", overrides=[f"population={P}", f"train.episodes={episodes}",
+                                         "logging.progress=false", "logging.tensorboard=false", *overrides])
+    cfg = to_object(d)
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        res = train_q_lambda(cfg, out)
+        dt = time.perf_counter() - t0
+    return res["agent_steps"] / dt, res["agent_steps"]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=320_000, help="total agent-steps per case")
     ap.add_argument("--override", action="append", default=[], help="extra Hydra override")
+    ap.add_argument("--episodes", type=int, default=300, help="episodes of the whole-run case (0: skip)")
     args = ap.parse_args()
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, total agent-steps per case {args.steps}")
     res = {}
@@ -69,7 +84,12 @@ def main() -> None:
         print(f"P={P:>3}: Q(λ) {sps:>10,.0f} agent-steps/s | random-action env {raw:>10,.0f} steps/s "
               f"| learner/env ratio {sps / raw:.3f}")
     print(f"P=32 vs P=1 aggregate throughput: {res[32] / res[1]:.1f}x")
-    print(f"target: P=32 >= 50,000 agent-steps/s -> {'met' if res[32] >= 50_000 else 'NOT met'}")
+    print(f"target: P=32 >= 50,000 agent-steps/s -> {'met' if res[32] >= 50_000 else 'NOT met'} "
+          "(from scratch: ~20-step episodes, a reset on nearly every step)")
+    if args.episodes:
+        sps, steps = whole_run(32, args.episodes, args.override)
+        print(f"whole run, P=32, {args.episodes} episodes per member ({steps:,} agent-steps): "
+              f"{sps:,.0f} agent-steps/s -> target {'met' if sps >= 50_000 else 'NOT met'}")
 
 
 if __name__ == "__main__":

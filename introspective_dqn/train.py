@@ -331,18 +331,19 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
                 t = agent.t
 
                 if any_done:
-                    check_finite(abs_td, seeds, t, out_dir)
                     done = torch.from_numpy(done_np).to(dev)
                     # episode bookkeeping: one metrics.csv row per finished episode
                     finished = np.flatnonzero(done_np)
                     rec = finished if n_episodes is None else finished[ep_count[finished] < n_episodes]
                     if rec.size:
                         lens = t - ep_start[rec]
-                        monitor.episodes(rec.tolist(), (cfg.seed + rec).tolist(), ep_count[rec].tolist(),
-                                         [t] * rec.size, ep_return.cpu().numpy()[rec].tolist(),
-                                         ep_shaped.cpu().numpy()[rec].tolist(), lens.tolist(), step=t,
-                                         interrupted=None if skip is None else restart_np[rec].tolist())
                         rets = ep_return.cpu().numpy()[rec]
+                        shaped_rets = ep_shaped.cpu().numpy()[rec]
+                        if not np.isfinite(shaped_rets).all():  # never write a NaN curve
+                            check_finite(abs_td, seeds, t, out_dir)
+                        monitor.episodes(rec.tolist(), (cfg.seed + rec).tolist(), ep_count[rec].tolist(),
+                                         [t] * rec.size, rets.tolist(), shaped_rets.tolist(), lens.tolist(),
+                                         step=t, interrupted=None if skip is None else restart_np[rec].tolist())
                         for m, ln, rt in zip(rec.tolist(), lens.tolist(), rets.tolist(), strict=True):
                             lengths[m].append(ln)
                             returns[m].append(rt)
@@ -402,6 +403,7 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
         monitor.close()  # rows of finished episodes are already flushed; keep them
         raise
     bar.close()
+    check_finite(abs_td, seeds, agent.t, out_dir)  # never checkpoint or summarise a diverged run
     elapsed = time.perf_counter() - t_start
     summary = summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
     # a signal leaves a checkpoint to resume from; a finished run leaves one marked finished
@@ -419,8 +421,9 @@ class NonFiniteError(UserError):
 def check_finite(abs_td: torch.Tensor, seeds: list[int], t: int, out_dir: str) -> None:
     """Stop the run, naming the member, the step and the last good checkpoint, if any |δ| is not finite.
 
-    δ contains Q(s, a), max Q(s′), r and F, so a NaN or inf in any of them shows here; the check
-    runs at every episode end and every log step (it reads a value the loop keeps anyway).
+    δ contains Q(s, a), max Q(s′), r and F, so a NaN or inf in any of them shows here. The check
+    runs every ``logging.log_every`` steps (it reads a sum the loop keeps anyway), and before
+    any metrics row with a non-finite shaped return would be written.
     """
     bad = ~torch.isfinite(abs_td)
     if bool(bad.any()):

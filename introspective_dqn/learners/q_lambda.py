@@ -133,6 +133,8 @@ class WatkinsQLambda(nn.Module):
         self.t = 0  # global step counter (python int; saved via get_extra_state)
         self._chunks: dict[int, tuple[int, torch.Tensor]] = {}
         self._A, self._T = A, T
+        self._zero = torch.zeros((), device=dev)
+        self._gamma_lambda = torch.full((), self.gamma * self.lam, device=dev)
         self._step_size = self.alpha / T if normalize_alpha else self.alpha
 
     # ------------------------------------------------------------- acting
@@ -200,7 +202,7 @@ class WatkinsQLambda(nn.Module):
         w.index_add_(0, self.tr_flat.view(-1), (self.trace * (delta * self._step_size)[:, None, None]).view(-1))
 
         # Watkins' cut / episode end: every trace written so far dies
-        self.next_decay = torch.where(cut[:, None, None], 0.0, self.gamma * self.lam)
+        self.next_decay = torch.where(cut[:, None, None], self._zero, self._gamma_lambda)
         self.t = t + 1
         return delta
 

@@ -78,7 +78,7 @@ class TileCoder(nn.Module):
             base = torch.arange(n_tilings, dtype=torch.int64) * 2246822519
         self.register_buffer("strides", strides.to(device))
         self.register_buffer("base", base.to(device))
-        self.register_buffer("strides_f", strides.double().to(device))
+        self.register_buffer("strides_f", strides.float().to(device))
         self.register_buffer("base_f", base.double().to(device))
         self.register_buffer("neg_low_scaled", -low_t * self.scale)
 
@@ -101,8 +101,10 @@ class TileCoder(nn.Module):
         scaled = torch.addcmul(self.neg_low_scaled, obs, self.scale).clamp_(0.0, float(self.bins))
         coords = (scaled.unsqueeze(-2) + self.offsets).floor_()  # [..., T, d]
         if self.hash_size is None:
-            # exact in float64 (< 2**53); one matmul instead of mul + sum
-            idx = (coords.double() @ self.strides_f).add_(self.base_f).long()
+            # one matmul instead of mul + sum; exact while indices stay below 2**24 (float32)
+            if base is not None and base.is_floating_point():
+                return (coords @ self.strides_f).add_(base).long()
+            idx = (coords.double() @ self.strides_f.double()).add_(self.base_f).long()
         else:
             idx = torch.remainder((coords.long() * self.strides).sum(-1) + self.base, self.hash_size)
         return idx if base is None else idx + base
@@ -163,6 +165,12 @@ class LinearQ(nn.Module):
             torch.zeros(population, coder.n_features, n_actions, device=device), requires_grad=False
         )
         self.register_buffer("member_base", torch.arange(population, device=device)[:, None] * coder.n_features)
+        # Tile coders can add a float base inside their matmul (one op less per step) when every
+        # member-global index is exact in float32 (< 2**24): member offset + tiling offset.
+        if isinstance(coder, TileCoder) and coder.hash_size is None and population * coder.n_features < 2**24:
+            self.register_buffer("_fast_base", (self.member_base + coder.base[None, :]).float())
+        else:
+            self._fast_base = None
 
     @property
     def n_active(self) -> int:
@@ -171,6 +179,8 @@ class LinearQ(nn.Module):
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         """``obs [P, d]`` → member-global active feature indices ``[P, T]``
         (``[P, B, d]`` → ``[P, B, T]``)."""
+        if obs.ndim == 2 and self._fast_base is not None:
+            return self.coder(obs, self._fast_base)
         base = self.member_base if obs.ndim == 2 else self.member_base[:, :, None]
         return self.coder(obs, base)
 
