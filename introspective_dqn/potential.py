@@ -66,7 +66,7 @@ Mode = Literal["max_product", "nearest"]
 _MODES = ("max_product", "nearest")
 
 
-def action_penalty_table(key_action: Tensor, key_valid: Tensor | None) -> Tensor:
+def action_penalty_table(key_action: Tensor, key_valid: Tensor | None, n_rows: int | None = None) -> Tensor:
     """``[P|1, K+1, C]`` float32: 0 where entry c is valid and has action k, ``-inf`` elsewhere.
 
     ``K`` = 1 + the largest stored action; row ``K`` is all ``-inf`` and serves
@@ -74,7 +74,10 @@ def action_penalty_table(key_action: Tensor, key_valid: Tensor | None) -> Tensor
     Built once per queue change (one host sync for ``K``).
     """
     valid = torch.ones_like(key_action, dtype=torch.bool) if key_valid is None else key_valid
-    K = int(torch.where(valid, key_action, -1).max()) + 1 if key_action.numel() else 0
+    if n_rows is not None:  # a table of a given height (the caller checked the actions fit)
+        K = n_rows
+    else:
+        K = int(torch.where(valid, key_action, -1).max()) + 1 if key_action.numel() else 0
     ks = torch.arange(K + 1, device=key_action.device)[None, :, None]
     match = (key_action[:, None, :] == ks) & valid[:, None, :] & (ks < K)
     return torch.zeros(match.shape, dtype=torch.float32, device=key_action.device).masked_fill_(
@@ -256,12 +259,34 @@ class QueuePotential:
         q = self.queue
         key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity),
                getattr(self.similarity, "version", 0))
-        if key != self._cache_key or self._penalty is None:
-            with torch.no_grad():
+        if key == self._cache_key and self._penalty is not None:
+            return self._keys, self._penalty
+        with torch.no_grad():
+            if not self._update_rows(key):
                 self._keys = self.similarity.prepare_keys(q.obs)
                 self._penalty = action_penalty_table(q.action, q.valid)
-            self._cache_key = key
+        self._cache_key = key
         return self._keys, self._penalty
+
+    def _update_rows(self, key: tuple) -> bool:
+        """Re-prepare only the members the queue's last insert changed (one episode end usually
+        changes a few of the P queues); False when a full re-preparation is needed."""
+        q, old = self.queue, self._cache_key
+        version, rows = getattr(q, "last_change", (None, None))
+        if (old is None or self._penalty is None or rows is None or version != key[0]
+                or old[0] != key[0] - 1 or old[1:] != key[1:]):
+            return False
+        if rows.numel() == 0:
+            return True
+        K = self._penalty.shape[-2] - 1
+        action, valid = q.action.index_select(0, rows), q.valid.index_select(0, rows)
+        if bool((valid & (action >= K)).any()):  # a new action: the table must grow
+            return False
+        for cached, fresh in zip(self._keys, self.similarity.prepare_keys(q.obs.index_select(0, rows)),
+                                 strict=True):
+            cached.index_copy_(0, rows, fresh)
+        self._penalty.index_copy_(0, rows, action_penalty_table(action, valid, n_rows=K))
+        return True
 
     @torch.no_grad()
     def phi(self, obs: Tensor, action: Tensor) -> Tensor:

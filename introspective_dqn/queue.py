@@ -88,6 +88,8 @@ class ExperienceQueue(nn.Module):
         self.obs_dim = obs_dim
         self.population = population
         self.version = 0
+        #: (version, members changed by that version: an index tensor, or None for "any")
+        self.last_change: tuple[int, Tensor | None] = (0, None)
         P, C, d = population, capacity, obs_dim
         kw: dict[str, Any] = {"device": device}
         self.register_buffer("obs", torch.zeros(P, C, d, dtype=torch.float32, **kw))
@@ -203,33 +205,75 @@ class ExperienceQueue(nn.Module):
                 )
             src = torch.full((P, N), int(source), dtype=torch.int8, device=self.device)
 
-        C = self.capacity
         new_stamp = self.next_stamp[:, None] + torch.arange(N, device=self.device)
-        all_obs = torch.cat([self.obs, obs], dim=1)  # [P, C+N, d]
-        all_action = torch.cat([self.action, action], dim=1)
-        all_q = torch.cat([self.q, q], dim=1)
-        all_valid = torch.cat([self.valid, mask], dim=1)
-        all_source = torch.cat([self.source, src], dim=1)
-        all_stamp = torch.cat([self.stamp, new_stamp], dim=1)
-
-        # Order by insertion stamp (stamps are unique per member, existing < new),
-        # then a *stable* sort by q descending: ties keep stamp order, so the
-        # earlier-offered item ranks higher.  Invalid rows sort last (-inf key;
-        # valid q is finite).
-        by_stamp = torch.argsort(all_stamp, dim=1)
-        key = torch.where(all_valid, all_q, torch.full_like(all_q, -torch.inf)).gather(1, by_stamp)
-        by_q = torch.sort(key, dim=1, descending=True, stable=True).indices[:, :C]
-        keep = by_stamp.gather(1, by_q)  # [P, C] indices into the concatenation
-
-        self.obs.copy_(all_obs.gather(1, keep[:, :, None].expand(P, C, self.obs_dim)))
-        self.action.copy_(all_action.gather(1, keep))
-        self.q.copy_(all_q.gather(1, keep))
-        self.valid.copy_(all_valid.gather(1, keep))
-        self.source.copy_(all_source.gather(1, keep))
-        self.stamp.copy_(all_stamp.gather(1, keep))
-        self.size.copy_(self.valid.sum(dim=1))
-        self.next_stamp.add_(N)
+        # Only members with something to offer change; at an episode end that is usually a
+        # few of the P members, so merge just their rows (one host sync to find them).
+        active = mask.any(dim=1)
+        n_active = int(active.sum())
+        if n_active == P:
+            rows = None
+        elif n_active > 0:
+            rows = torch.nonzero(active).squeeze(1)
+            obs, action, q, mask, src, new_stamp = (
+                t.index_select(0, rows) for t in (obs, action, q, mask, src, new_stamp)
+            )
+        if n_active > 0:
+            self._merge(rows, obs, action, q, mask, src, new_stamp)
+        self.next_stamp.add_(N)  # every offered slot advances the stamp, masked or not
         self.version += 1
+        # which members this version changed (None: possibly all), so that potentials can
+        # re-prepare only those rows of their cached keys
+        if n_active == 0:
+            rows = torch.zeros(0, dtype=torch.long, device=self.device)
+        self.last_change = (self.version, rows)
+
+    def _merge(self, rows, obs, action, q, mask, src, new_stamp) -> None:
+        """Keep the top C of (stored ∪ offered) for the members ``rows`` (None: all)."""
+        C = self.capacity
+        pick = (lambda t: t) if rows is None else (lambda t: t.index_select(0, rows))
+        cur_obs, cur_action, cur_q, cur_valid, cur_source, cur_stamp = (
+            pick(t) for t in (self.obs, self.action, self.q, self.valid, self.source, self.stamp)
+        )
+        R, N = q.shape
+        all_obs = torch.cat([cur_obs, obs], dim=1)  # [R, C+N, d]
+        all_action = torch.cat([cur_action, action], dim=1)
+        all_q = torch.cat([cur_q, q], dim=1)
+        all_valid = torch.cat([cur_valid, mask], dim=1)
+        all_source = torch.cat([cur_source, src], dim=1)
+        all_stamp = torch.cat([cur_stamp, new_stamp], dim=1)
+
+        # The stored entries are kept ranked by (q desc, stamp asc), invalid last, so the new
+        # ranking is a *merge* of that list with the new items sorted stably by q desc (one
+        # small sort of N, two batched binary searches) instead of a sort of C + N. Ties:
+        # an existing entry (older stamp) ranks above a new one with equal q, and new items
+        # keep their offer order, which is Alg. 2's "replace only if strictly greater".
+        ex_key = torch.where(cur_valid, cur_q, torch.full_like(cur_q, -torch.inf))  # non-increasing
+        new_key = torch.where(mask, q, torch.full_like(q, -torch.inf))
+        new_order = torch.sort(new_key, dim=1, descending=True, stable=True)
+        neg_ex, neg_new = -ex_key, -new_order.values  # both non-decreasing
+        ranks = torch.arange(max(C, N), device=self.device)
+        pos_ex = ranks[:C] + torch.searchsorted(neg_new, neg_ex, right=False)  # new items strictly above
+        pos_new = ranks[:N] + torch.searchsorted(neg_ex, neg_new, right=True)  # existing at or above
+        dest = torch.cat([pos_ex, pos_new], dim=1)  # where each entry of [existing, new-sorted] lands
+        src_idx = torch.cat([ranks[:C].expand(R, C), C + new_order.indices], dim=1)
+        ranked = torch.empty_like(dest).scatter_(1, dest, src_idx)  # ranked[r] = entry of rank r
+        keep = ranked[:, :C]  # [R, C] indices into the concatenation
+
+        out = {
+            "obs": all_obs.gather(1, keep[:, :, None].expand(R, C, self.obs_dim)),
+            "action": all_action.gather(1, keep),
+            "q": all_q.gather(1, keep),
+            "valid": all_valid.gather(1, keep),
+            "source": all_source.gather(1, keep),
+            "stamp": all_stamp.gather(1, keep),
+        }
+        for name, value in out.items():
+            buf = getattr(self, name)
+            if rows is None:
+                buf.copy_(value)
+            else:
+                buf.index_copy_(0, rows, value)
+        self.size.copy_(self.valid.sum(dim=1))
 
     # ------------------------------------------------------------------ misc
     @torch.no_grad()
@@ -249,6 +293,7 @@ class ExperienceQueue(nn.Module):
         self.source.masked_fill_(m[:, None], 0)
         self.size.masked_fill_(m, 0)
         self.version += 1
+        self.last_change = (self.version, None)
 
     def is_empty(self) -> Tensor:
         """``[P]`` bool: which members hold no entry."""
@@ -294,3 +339,4 @@ class ExperienceQueue(nn.Module):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[override]
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         self.version += 1
+        self.last_change = (self.version, None)

@@ -170,3 +170,27 @@ def test_demonstration_potential_shared_and_per_member(max_elements):
     )
     with pytest.raises(ValueError, match="P=4"):
         pot_p(torch.zeros(2, 1, 3), torch.zeros(2, 1, dtype=torch.long))
+
+
+def test_incremental_key_preparation_matches_a_fresh_potential():
+    """After an insert that changes a few members, only their cached keys are re-prepared."""
+    g = torch.Generator().manual_seed(3)
+    P, C, d = 4, 16, 3
+    queue = ExperienceQueue(C, d, population=P)
+    sim = GaussianSimilarity(sigma=torch.tensor([0.5, 1.0, 2.0]))
+    pot = QueuePotential(queue, sim, rho=0.5)
+    obs = torch.randn(P, 5, d, generator=g)
+    act = torch.randint(0, 2, (P, 5), generator=g)
+    queue.insert(torch.randn(P, C, d, generator=g), torch.randint(0, 2, (P, C), generator=g),
+                 torch.rand(P, C, generator=g))
+    pot.phi(obs, act)  # fills the cache
+    for new_actions in (2, 3):  # 2: same action set (incremental), 3: a new action (full)
+        mask = torch.zeros(P, 6, dtype=torch.bool)
+        mask[1] = True
+        mask[3, :2] = True
+        queue.insert(torch.randn(P, 6, d, generator=g), torch.randint(0, new_actions, (P, 6), generator=g),
+                     torch.rand(P, 6, generator=g) + 0.5, mask=mask)
+        assert queue.last_change[1].tolist() == [1, 3]
+        act = torch.randint(0, new_actions, (P, 5), generator=g)
+        fresh = QueuePotential(queue, sim, rho=0.5)
+        torch.testing.assert_close(pot.phi(obs, act), fresh.phi(obs, act), rtol=0, atol=0)
