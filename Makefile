@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml scripts/install_mario.sh
 install: $(STAMP)
 
 # The main job: introspective Q(λ) (paper Alg. 1) on CartPole, 10 seeds in one process.
-RUN_ARGS ?= shaping=introspective population=10 train.episodes=450
+RUN_ARGS ?= shaping=introspective population=10 train.episodes=250
 
 run: $(STAMP)
 	$(PY) -m introspective_dqn.train $(RUN_ARGS) $(ARGS)
