@@ -26,6 +26,17 @@ gradient steps); the queue's entry embeddings are cached in between.
 One member per process (``population=1``): seeds run through Hydra multirun
 (``-m seed=0,1,2,3,4``); see docs/deviations.md for why DQNLoss is not
 vmapped over stacked members.
+
+Checkpoints (issue 7): ``train.checkpoint_every`` frames, on SIGTERM/SIGINT/SIGUSR1
+and at the end, one atomic file holds the online and target networks
+(``loss_module.state_dict()``), Adam's state, the replay buffer
+(``ReplayBuffer.state_dict()``: storage, sampler, writer), ε, the target
+updater's counter, the queue, the embedding snapshot, the torch/numpy/random RNG
+states, the gymnasium env's RNG, the counters and the ``metrics.csv`` /
+TensorBoard positions.  The collector's in-flight episode is not snapshotted:
+a resumed run starts a new episode (its partial steps stay in the buffer as
+real transitions, but no ``metrics.csv`` row is written for it), so the DQN
+resume is complete but not bit-exact (docs/deviations.md).
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ from __future__ import annotations
 import copy
 import random
 import time
+from dataclasses import asdict
 
 import numpy as np
 import torch
@@ -73,8 +85,10 @@ def make_q_network(cfg: Config, obs_dim: int, n_actions: int) -> TensorDictSeque
 
 
 def train_dqn(cfg: Config, out_dir: str) -> dict:
+    from introspective_dqn.checkpoint import load_checkpoint, save_checkpoint
     from introspective_dqn.train import (
         GracefulExit,
+        _check_same_run,
         _flat_hparams,
         log_queue,
         make_shaping,
@@ -89,6 +103,12 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
     if cfg.similarity.name == "embedding" and cfg.qfunction.name != "mlp" and sh.name == "introspective":
         raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
+    ckpt = load_checkpoint(out_dir) if cfg.resume else None
+    if ckpt is not None:
+        _check_same_run(ckpt["config"], cfg, out_dir)
+        if ckpt["finished"]:
+            print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
+            return ckpt["summary"]
 
     # TRY NOT TO MODIFY: seeding
     random.seed(cfg.seed)
@@ -108,11 +128,11 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
     policy = TensorDictSequential(actor, exploration)
 
     # ALGO LOGIC: shaping as a TorchRL transform (queue, recorder, potential)
-    similarity, snapshot = None, None
+    similarity, snapshot_net = None, None
     if sh.name == "introspective" and cfg.similarity.name == "embedding":
         trunk = qnet[0].module
-        snapshot = copy.deepcopy(trunk).requires_grad_(False)  # h(s) under the last synced parameters
-        similarity = EmbeddingSimilarity(snapshot, bandwidth=cfg.similarity.bandwidth)
+        snapshot_net = copy.deepcopy(trunk).requires_grad_(False)  # h(s) under the last synced parameters
+        similarity = EmbeddingSimilarity(snapshot_net, bandwidth=cfg.similarity.bandwidth)
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, dev, similarity=similarity)
     env = TransformedEnv(base_env)
     stream = None
@@ -124,9 +144,6 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
                                                   q_fn=greedy_q))
         if sh.next_action == "taken":
             stream = TakenShapingStream(a.gamma)
-    collector = Collector(env, policy, frames_per_batch=a.train_frequency, total_frames=frames, device=dev,
-                          auto_register_policy_transforms=False)
-
     # ALGO LOGIC: replay buffer, DQN loss + value estimator, target updater, optimiser
     if a.estimator == "td_lambda":
         sampler = SliceSampler(slice_len=a.slice_len, traj_key=("collector", "traj_ids"), strict_length=False)
@@ -145,21 +162,80 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
     optim = torch.optim.Adam(loss_module.parameters(), lr=a.lr)
     refresh_every = cfg.similarity.refresh_every or (None if hard else sync_every)
 
-    monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg))
+    monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg),
+                         resume=ckpt["monitor"] if ckpt else None)
     print(f"TensorBoard logs: {monitor.tb_dir}\n  view with: tensorboard --logdir {monitor.tb_dir}")
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=frames, unit="step", disable=not cfg.logging.progress, dynamic_ncols=True, desc="DQN")
     lengths: list[list[int]] = [[]]
     returns: list[list[float]] = [[]]
     ep_ret = ep_shaped = 0.0
     ep_len = ep_count = steps_seen = collected = n_updates = 0
     t_sampling = t_training = 0.0
+    last_log = traj_base = 0  # trajectory ids of this process start at traj_base (unique across resumes)
+    elapsed_before = 0.0  # wall time of the processes before a resume
+    sub_envs = base_env._env.envs  # the gymnasium sub-envs, whose RNG a checkpoint keeps
+
+    def snapshot(finished: bool = False, summary: dict | None = None) -> dict:
+        """Every piece of state but the in-flight episode (see the module docstring)."""
+        return {
+            "version": 1, "finished": finished, "summary": summary, "config": asdict(cfg),
+            "loss_module": loss_module.state_dict(), "optim": optim.state_dict(),
+            "exploration": exploration.state_dict(), "replay_buffer": rb.state_dict(),
+            "updater_counter": getattr(updater, "counter", None),
+            "queue": queue.state_dict() if queue is not None else None,
+            "rho": potential.rho if potential is not None else None,
+            "embedding_snapshot": snapshot_net.state_dict() if snapshot_net is not None else None,
+            "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0,
+            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
+                    "env": [e.unwrapped.np_random.bit_generator.state for e in sub_envs]},
+            "loop": {"lengths": lengths, "returns": returns, "ep_count": ep_count, "steps_seen": steps_seen,
+                     "collected": collected, "n_updates": n_updates, "t_sampling": t_sampling,
+                     "t_training": t_training, "last_log": last_log, "traj_next": traj_next,
+                     "elapsed": elapsed_before + time.perf_counter() - t_start},
+            "monitor": monitor.position(collected),
+        }
+
+    if ckpt is not None:
+        loss_module.load_state_dict(ckpt["loss_module"])
+        optim.load_state_dict(ckpt["optim"])
+        exploration.load_state_dict(ckpt["exploration"])
+        rb.load_state_dict(ckpt["replay_buffer"])
+        if hard:
+            updater.counter = ckpt["updater_counter"]
+        if queue is not None:
+            queue.load_state_dict(ckpt["queue"])
+        if potential is not None:
+            potential.rho = ckpt["rho"]
+        if snapshot_net is not None:
+            snapshot_net.load_state_dict(ckpt["embedding_snapshot"])
+            similarity.refresh()
+            similarity.n_refreshes = ckpt["embedding_refreshes"]
+        lp = ckpt["loop"]
+        lengths, returns, ep_count, steps_seen = lp["lengths"], lp["returns"], lp["ep_count"], lp["steps_seen"]
+        collected, n_updates, last_log = lp["collected"], lp["n_updates"], lp["last_log"]
+        t_sampling, t_training, traj_base = lp["t_sampling"], lp["t_training"], lp["traj_next"]
+        elapsed_before = lp["elapsed"]
+        for e, st in zip(sub_envs, ckpt["rng"]["env"], strict=True):
+            e.unwrapped.np_random.bit_generator.state = st
+        print(f"resuming {out_dir} from its checkpoint at frame {collected}, episode {ep_count} "
+              f"(the in-flight episode restarts from a fresh start state)")
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=frames, initial=collected, unit="step", disable=not cfg.logging.progress,
+               dynamic_ncols=True, desc="DQN")
     last_loss = last_q = float("nan")
     t_start = last_log_t = time.perf_counter()
-    last_log = 0
+    traj_next = traj_base
     stopped_early = False
-    it = iter(collector)
+    every = cfg.train.checkpoint_every
+    # ENV: the collector gets the frames still to go (none left: a checkpoint at the very end)
+    collector = Collector(env, policy, frames_per_batch=a.train_frequency, total_frames=max(frames - collected, 1),
+                          device=dev, auto_register_policy_transforms=False)
+    it = iter(collector) if collected < frames else iter(())
+    if ckpt is not None:  # after the collector's set-up draws: the run continues the saved streams
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        np.random.set_state(ckpt["rng"]["numpy"])
+        random.setstate(ckpt["rng"]["random"])
     with GracefulExit() as stop:
         while True:
             t0 = time.perf_counter()
@@ -168,7 +244,8 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
             except StopIteration:
                 break
             t_sampling += time.perf_counter() - t0
-            collected += batch.numel()
+            batch_frames = batch.numel()
+            collected += batch_frames
             exploration.step(batch.numel())
             bar.update(batch.numel())
 
@@ -199,6 +276,9 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
                     ep_len = 0
                     if potential is not None and sh.rho_schedule != "constant":
                         potential.rho = rho_at(sh, torch.tensor([ep_count])).to(dev)
+            if traj_base:  # trajectory ids stay unique across a resume (SliceSampler reads them)
+                batch.set(("collector", "traj_ids"), batch.get(("collector", "traj_ids")) + traj_base)
+            traj_next = max(traj_next, int(batch.get(("collector", "traj_ids")).max()) + 1)
             rb.extend(batch.reshape(-1))
 
             # ALGO LOGIC: one gradient step per batch once learning_starts frames are in
@@ -219,7 +299,7 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
                 last_loss = float(out["loss"].detach())
                 # ALGO LOGIC: embedding refresh at a target sync (or every refresh_every updates)
                 if similarity is not None and (n_updates % refresh_every == 0 if refresh_every else synced):
-                    snapshot.load_state_dict(qnet[0].module.state_dict())
+                    snapshot_net.load_state_dict(qnet[0].module.state_dict())
                     similarity.refresh()
                 t_training += time.perf_counter() - t0
                 if collected - last_log >= cfg.logging.log_every:
@@ -244,13 +324,19 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
             if stop.requested:
                 stopped_early = True
                 break
+            if every is not None and collected // every > (collected - batch_frames) // every:
+                save_checkpoint(out_dir, snapshot())
     bar.close()
     collector.shutdown()
-    elapsed = time.perf_counter() - t_start
-    monitor.close()
+    elapsed = elapsed_before + time.perf_counter() - t_start
     result = summarize_run(lengths, returns, collected, 1, elapsed, stopped_early)
     result.update(time_sampling=t_sampling, time_training=t_training, n_updates=n_updates,
                   embedding_refreshes=similarity.n_refreshes if similarity is not None else 0)
+    # a signal leaves a checkpoint to resume from; a finished run leaves one marked finished
+    path = save_checkpoint(out_dir, snapshot(finished=not stopped_early, summary=result))
+    if stopped_early:
+        print(f"checkpoint written to {path}; run the same command to resume")
+    monitor.close()
     return result
 
 

@@ -17,6 +17,13 @@ stepped directly with ``step_and_maybe_reset`` — one step per member per updat
 (a ``Collector`` with ``frames_per_batch=P`` is slower per step; see
 ``benchmarks/bench_dqn.py``).  Shaping is Alg. 1's F with a′ the action chosen
 in s′, exactly as the tile Q(λ) loop in ``introspective_dqn.train``.
+
+Checkpoints (issue 7, ``train.checkpoint_every`` env steps per member, signals, the
+end) hold every member's θ and traces, the step counter that keys the ε streams,
+the queue, the embedding snapshot, the gymnasium envs' RNG and the counters.  The
+TorchRL env's in-flight episodes are not snapshotted: a resumed run restarts them
+(no ``metrics.csv`` row is written for a half episode), so this resume is
+complete but not bit-exact (docs/deviations.md).
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from __future__ import annotations
 import copy
 import random
 import time
+from dataclasses import asdict
 
 import numpy as np
 import torch
@@ -100,18 +108,29 @@ class NeuralWatkinsQLambda:
         self.t += 1
         return delta
 
+    def state_dict(self) -> dict:
+        return {"params": self.params, "traces": self.traces, "t": self.t}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k in self.params:
+            self.params[k].copy_(state["params"][k])
+            self.traces[k].copy_(state["traces"][k])
+        self.t = int(state["t"])
+
     def member_module(self, prefix: str = "") -> dict[str, torch.Tensor]:
         """The stacked parameters whose names start with ``prefix`` (prefix stripped)."""
         return {k[len(prefix):]: v for k, v in self.params.items() if k.startswith(prefix)}
 
 
 def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
+    from introspective_dqn.checkpoint import load_checkpoint, save_checkpoint
     from introspective_dqn.envs.torchrl_env import make_torchrl_env
     from introspective_dqn.monitor import RunMonitor
     from introspective_dqn.shaping import shaping_reward
     from introspective_dqn.similarity import EmbeddingSimilarity
     from introspective_dqn.train import (
         GracefulExit,
+        _check_same_run,
         _flat_hparams,
         log_queue,
         make_shaping,
@@ -124,6 +143,12 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
     seeds = [cfg.seed + k for k in range(P)]
     if cfg.device != "cpu":
         raise ConfigError("agent=q_lambda qfunction=mlp runs on device=cpu")
+    ckpt = load_checkpoint(out_dir) if cfg.resume else None
+    if ckpt is not None:
+        _check_same_run(ckpt["config"], cfg, out_dir)
+        if ckpt["finished"]:
+            print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
+            return ckpt["summary"]
 
     # TRY NOT TO MODIFY: seeding (member k's network is initialised from seed + k)
     random.seed(cfg.seed)
@@ -150,7 +175,8 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, torch.device("cpu"),
                                               similarity=similarity)
     refresh_every = cfg.similarity.refresh_every or 500
-    monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg))
+    monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg),
+                         resume=ckpt["monitor"] if ckpt else None)
     print(f"TensorBoard logs: {monitor.tb_dir}\n  view with: tensorboard --logdir {monitor.tb_dir}")
 
     n_episodes, max_frames = cfg.train.episodes, cfg.train.frames
@@ -161,6 +187,46 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
     lengths: list[list[int]] = [[] for _ in range(P)]
     returns: list[list[float]] = [[] for _ in range(P)]
     abs_td = 0.0
+    last_log = 0
+    elapsed_before = 0.0
+    sub_envs = env._env.envs  # the gymnasium sub-envs, whose RNG a checkpoint keeps
+
+    def state(finished: bool = False, summary: dict | None = None) -> dict:
+        """Every piece of state but the in-flight episodes (see the module docstring)."""
+        return {
+            "version": 1, "finished": finished, "summary": summary, "config": asdict(cfg),
+            "agent": agent.state_dict(),
+            "queue": queue.state_dict() if queue is not None else None,
+            "rho": potential.rho if potential is not None else None,
+            "embedding_snapshot": snapshot, "embedding_refreshes": similarity.n_refreshes if similarity else 0,
+            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
+                    "env": [e.unwrapped.np_random.bit_generator.state for e in sub_envs]},
+            "loop": {"ep_count": ep_count.copy(), "lengths": lengths, "returns": returns, "last_log": last_log,
+                     "elapsed": elapsed_before + time.perf_counter() - t_start},
+            "monitor": monitor.position(agent.t),
+        }
+
+    if ckpt is not None:
+        agent.load_state_dict(ckpt["agent"])
+        if queue is not None:
+            queue.load_state_dict(ckpt["queue"])
+        if potential is not None:
+            potential.rho = ckpt["rho"]
+        if snapshot is not None:
+            snapshot.update(ckpt["embedding_snapshot"])
+            similarity.refresh()
+            similarity.n_refreshes = ckpt["embedding_refreshes"]
+        lp = ckpt["loop"]
+        ep_count, lengths, returns, last_log = lp["ep_count"], lp["lengths"], lp["returns"], lp["last_log"]
+        elapsed_before = lp["elapsed"]
+        ep_start[:] = agent.t  # the in-flight episodes restart below
+        for e, st in zip(sub_envs, ckpt["rng"]["env"], strict=True):
+            e.unwrapped.np_random.bit_generator.state = st
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        np.random.set_state(ckpt["rng"]["numpy"])
+        random.setstate(ckpt["rng"]["random"])
+        print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), episode "
+              f"{int(ep_count.min())} of every member (in-flight episodes restart from a fresh start state)")
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
     td = env.reset()
@@ -169,10 +235,13 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
     phi = phi_of(potential, obs, action) if potential is not None else None
     t_start = last_log_t = time.perf_counter()
     t_env = 0.0
-    last_log = 0
     stopped_early = False
+    every = cfg.train.checkpoint_every
+    # a checkpoint taken at the very end (a signal on the last step) has nothing left to run
+    done_already = (max_frames is not None and agent.t >= max_frames) or (
+        n_episodes is not None and ep_count.min() >= n_episodes)
     with GracefulExit() as stop:
-        while True:
+        while not done_already:
             # ENV STEP: one step per member
             t0 = time.perf_counter()
             td["action"] = action
@@ -250,6 +319,12 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
             if stop.requested:
                 stopped_early = True
                 break
-    elapsed = time.perf_counter() - t_start
+            if every is not None and t % every == 0:
+                save_checkpoint(out_dir, state())
+    elapsed = elapsed_before + time.perf_counter() - t_start
+    summary = summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
+    path = save_checkpoint(out_dir, state(finished=not stopped_early, summary=summary))
+    if stopped_early:
+        print(f"checkpoint written to {path}; run the same command to resume")
     monitor.close()
-    return summarize_run(lengths, returns, agent.t, P, elapsed, stopped_early)
+    return summary

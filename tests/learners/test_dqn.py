@@ -7,8 +7,14 @@ from pathlib import Path
 
 import pytest
 
+from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.config import ConfigError
 from introspective_dqn.learners.dqn import train_dqn
+
+try:
+    from _resume import StopAfter, same
+except ImportError:  # pragma: no cover - run from another rootdir
+    from tests._resume import StopAfter, same
 
 ROOT = Path(__file__).resolve().parents[2]
 QUIET = ["logging.progress=false", "logging.tensorboard=false"]
@@ -95,3 +101,58 @@ def test_dqn_tensorboard_keys(tmp_path, cfg_factory):
     tags = set(acc.Tags()["scalars"])
     assert {"losses/td_loss", "losses/q_values", "charts/SPS", "charts/episodic_return", "charts/episodic_length",
             "charts/epsilon", "time/sampling", "time/training", "embedding/refreshes", "queue/size"} <= tags
+
+
+# ------------------------------------------------------------------ checkpoint and resume (issue 7)
+RESUME = ["agent=dqn", "qfunction=mlp", "shaping=introspective", "similarity=embedding", "agent.learning_starts=300",
+          "agent.train_frequency=10", "agent.target_update=100", "agent.estimator=td_lambda", "seed=3", *QUIET]
+
+
+def interrupted_dqn(monkeypatch, cfg, out, batches):
+    import introspective_dqn.train as train_mod
+
+    StopAfter.n = batches
+    with monkeypatch.context() as m:
+        m.setattr(train_mod, "GracefulExit", StopAfter)
+        res = train_dqn(cfg, str(out))
+    assert res["stopped_early"]
+    return load_checkpoint(out)
+
+
+def test_dqn_resume_restores_replay_buffer_and_optimizer_exactly(tmp_path, cfg_factory, monkeypatch):
+    first = interrupted_dqn(monkeypatch, cfg_factory(*RESUME, "train.frames=2000"), tmp_path, batches=80)
+    assert not first["finished"] and first["loop"]["collected"] == 800
+    # resume with nothing left to collect: the run restores everything and checkpoints it again, untouched
+    train_dqn(cfg_factory(*RESUME, "train.frames=800"), str(tmp_path))
+    again = load_checkpoint(tmp_path)
+    assert again["finished"]
+    for key in ("replay_buffer", "optim", "loss_module", "exploration", "queue", "embedding_snapshot",
+                "updater_counter", "rho"):
+        same(first[key], again[key], key)
+    same(first["rng"]["torch"], again["rng"]["torch"], "rng")
+    assert first["optim"]["state"] and first["optim"]["state"][0]["step"] > 0  # Adam has taken steps
+    assert float(first["exploration"]["eps"]) < 1.0  # ε has annealed and is kept
+
+
+def test_dqn_interrupted_run_resumes_to_completion(tmp_path, cfg_factory, monkeypatch):
+    first = interrupted_dqn(monkeypatch, cfg_factory(*RESUME, "train.frames=1500", "train.checkpoint_every=250"),
+                            tmp_path, batches=60)
+    n_rows = len(lengths(tmp_path))
+    res = train_dqn(cfg_factory(*RESUME, "train.frames=1500", "train.checkpoint_every=250"), str(tmp_path))
+    assert not res["stopped_early"]
+    final = load_checkpoint(tmp_path)
+    assert final["finished"] and final["loop"]["collected"] == 1500
+    with open(tmp_path / "metrics.csv") as fh:
+        episodes = [int(r["episode"]) for r in csv.DictReader(fh)]
+    assert episodes == list(range(len(episodes))) and len(episodes) > n_rows  # none duplicated, none missing
+    # the buffer continues the interrupted one: its transitions are untouched, then new ones follow
+    old = first["replay_buffer"]["_storage"]["_storage"]  # flat {"key.sub": tensor [capacity, ...]}
+    new = final["replay_buffer"]["_storage"]["_storage"]
+    # shaping.next_action=taken holds each batch's last step back until F is known; the resume drops the
+    # step held at the checkpoint (its next action belongs to the abandoned in-flight episode)
+    assert first["replay_buffer"]["_storage"]["_len"] == 599 and final["replay_buffer"]["_storage"]["_len"] == 1498
+    same({k: v[:599] for k, v in old.items()}, {k: v[:599] for k, v in new.items()}, "buffer")
+    ids = new["collector.traj_ids"][:1498]
+    assert bool((ids[1:] >= ids[:-1]).all()), "trajectory ids restart after the resume"
+    # a finished run is not run again
+    assert train_dqn(cfg_factory(*RESUME, "train.frames=1500"), str(tmp_path)) == final["summary"]
