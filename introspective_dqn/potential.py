@@ -38,6 +38,19 @@ pre-processed (whitened, transposed) keys and the per-action penalty table
 (:func:`action_penalty_table`) keyed on ``queue.version``; a per-step query is
 then ~15 small tensor ops (one GEMM, clamp, exp, threshold, one gather, one
 addcmul, one amax, plus O(P*B) bookkeeping).
+
+Log-domain fast path (``QueuePotential``, ``mode="max_product"``, a
+:class:`~introspective_dqn.similarity.GaussianSimilarity`, every valid q >= 0 --
+always so on CartPole, whose rewards are +1).  For w >= 0 and g = exp(e),
+``max_i g_i q_i = exp(max_i (e_i + log q_i))``, and ``e_i + log q_i`` is bilinear in
+augmented vectors; so the keys of *every* action are stored side by side
+(``[P, d+1, K*C]``, entries of other actions at ``-inf``) and a query is one GEMM,
+one max over C, a gather of the queried action's column and one exp of ``[P, B]``:
+no ``[P, B, C]`` gather, mask, exp or product.  It is mathematically identical to
+the kernel above (float32 rounding apart, ~1e-6 relative; the kernel's flush of
+``g < 2e-35`` to 0 is not applied, a difference below ``2e-35 * q``).  Mixed-sign q
+(e.g. Mario's death penalty), ``"nearest"``, other similarities, or a
+``[P, B, K*C]`` product over ``max_elements`` use the kernel.
 """
 
 from __future__ import annotations
@@ -246,6 +259,10 @@ class QueuePotential:
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
         self._penalty: Tensor | None = None
+        # log-domain fast path (module docstring): keys [P, d+1, K*C], or None where it does not apply
+        self._fast_key: tuple | None = None
+        self._fast: Tensor | None = None
+        self._fast_K = 0
 
     @property
     def rho(self) -> float | Tensor:
@@ -288,15 +305,81 @@ class QueuePotential:
         self._penalty.index_copy_(0, rows, action_penalty_table(action, valid, n_rows=K))
         return True
 
+    # ------------------------------------------------------- log-domain fast path
+    def _fast_rows(self, rows: Tensor | None, K: int) -> tuple[Tensor, Tensor]:
+        """The fast keys of the members ``rows`` (None: all), and whether any of their valid
+        entries breaks the fast path's conditions (q < 0, or an action >= K)."""
+        q = self.queue
+        obs, act, valid, w = (t if rows is None else t.index_select(0, rows) for t in (q.obs, q.action, q.valid, q.q))
+        match = (act[:, None, :] == torch.arange(K, device=act.device)[None, :, None]) & valid[:, None, :]
+        bad = ((w < 0) | (act >= K)) & valid
+        return self.similarity.prepare_log_keys(obs, torch.log(w.clamp(min=0.0)), match), bad
+
+    def _prepared_fast(self) -> Tensor | None:
+        """The fast path's keys for the current queue, or None where it does not apply."""
+        q = self.queue
+        if self.mode != "max_product" or not hasattr(self.similarity, "prepare_log_keys"):
+            return None
+        key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
+        if key == self._fast_key:
+            return self._fast
+        old, self._fast_key = self._fast_key, key
+        with torch.no_grad():
+            version, rows = getattr(q, "last_change", (None, None))
+            if (self._fast is not None and old is not None and rows is not None and version == key[0]
+                    and old[0] == key[0] - 1 and old[1:] == key[1:]):
+                if rows.numel() == 0:
+                    return self._fast
+                fresh, bad = self._fast_rows(rows, self._fast_K)
+                if not bool(bad.any()):  # only these members changed, within the same actions
+                    self._fast.index_copy_(0, rows, fresh)
+                    return self._fast
+            K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
+            if bool((q.valid & (q.q < 0)).any()) or q.population * K * q.capacity > self.max_elements:
+                self._fast = None
+            else:
+                self._fast, self._fast_K = self._fast_rows(None, K)[0], K
+        return self._fast
+
+    def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor) -> Tensor:
+        P, B = action.shape
+        K = self._fast_K
+        x1, half_sq = self.similarity.log_query(obs)
+        best = torch.bmm(x1, keys).view(P, B, K, -1).amax(dim=-1)  # [P, B, K]: log max g q + |x_w|^2/2
+        a = action.clamp(min=0, max=K - 1)
+        out = best.gather(-1, a[..., None]).squeeze(-1).add_(half_sq).exp_()
+        return torch.where(a == action, out, 0.0)  # an action outside [0, K) (no entry has it): 0
+
     @torch.no_grad()
     def phi(self, obs: Tensor, action: Tensor) -> Tensor:
         """``Phi(obs [P,B,d], action [P,B]) -> [P,B]`` (float32)."""
         _check_query("QueuePotential.phi", obs, action, self.queue.population, self.queue.obs_dim)
+        fast = self._prepared_fast()
+        if fast is not None and fast.shape[0] * action.shape[1] * fast.shape[-1] <= self.max_elements:
+            return _apply_rho(self._phi_fast(fast, obs, action), self._rho)
         keys, penalty = self._prepared()
         out = masked_max_potential(
             self.similarity, obs, keys, penalty, self.queue.q, action, self.mode, self.max_elements
         )
         return _apply_rho(out, self._rho)
+
+    @torch.no_grad()
+    def phi_rows(self, rows: Tensor, obs: Tensor, action: Tensor) -> Tensor:
+        """Φ of the members ``rows [R]`` only: ``obs [R, B, d]``, ``action [R, B]`` -> ``[R, B]``.
+
+        Equal to ``phi(...)[rows]`` for those members' queries, at the cost of R members
+        instead of P (the Q(λ) loop's first Φ of the episodes that just started)."""
+        _check_query("QueuePotential.phi_rows", obs, action, None, self.queue.obs_dim)
+        rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
+        fast = self._prepared_fast()
+        if fast is not None and rows.numel() * action.shape[1] * fast.shape[-1] <= self.max_elements:
+            return _apply_rho(self._phi_fast(fast.index_select(0, rows), obs, action), rho)
+        keys, penalty = self._prepared()
+        keys = tuple(k.index_select(0, rows) for k in keys)
+        penalty = penalty.index_select(0, rows) if penalty.shape[0] > 1 else penalty
+        out = masked_max_potential(self.similarity, obs, keys, penalty, self.queue.q.index_select(0, rows),
+                                   action, self.mode, self.max_elements)
+        return _apply_rho(out, rho)
 
     __call__ = phi
     forward = phi
@@ -351,6 +434,10 @@ class DemonstrationPotential(nn.Module):
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
         self._penalty: Tensor | None = None
+        # log-domain fast path (module docstring): keys [P, d+1, K*C], or None where it does not apply
+        self._fast_key: tuple | None = None
+        self._fast: Tensor | None = None
+        self._fast_K = 0
 
     @classmethod
     def from_demos(

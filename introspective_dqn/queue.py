@@ -205,26 +205,46 @@ class ExperienceQueue(nn.Module):
                 )
             src = torch.full((P, N), int(source), dtype=torch.int8, device=self.device)
 
-        new_stamp = self.next_stamp[:, None] + torch.arange(N, device=self.device)
         # Only members with something to offer change; at an episode end that is usually a
         # few of the P members, so merge just their rows (one host sync to find them).
         active = mask.any(dim=1)
         n_active = int(active.sum())
         if n_active == P:
             rows = None
-        elif n_active > 0:
+        else:
             rows = torch.nonzero(active).squeeze(1)
-            obs, action, q, mask, src, new_stamp = (
-                t.index_select(0, rows) for t in (obs, action, q, mask, src, new_stamp)
-            )
-        if n_active > 0:
+            obs, action, q, mask, src = (t.index_select(0, rows) for t in (obs, action, q, mask, src))
+        self._insert_rows(rows, obs, action, q, mask, src, N)
+
+    @torch.no_grad()
+    def insert_rows(self, rows: Tensor, obs: Tensor, action: Tensor, q: Tensor, mask: Tensor) -> None:
+        """:meth:`insert` for the members ``rows [R]`` only (distinct, long), agent-sourced:
+        ``obs [R, N, d]``, ``action [R, N]``, ``q [R, N]``, ``mask [R, N]``.
+
+        The same FILTER, without the ``[P, N]`` padding of the members that offer nothing
+        (the episode-end path of :class:`~introspective_dqn.shaping.IntrospectionRecorder`).
+        Every member's stamp advances by N, exactly as the padded :meth:`insert` call would.
+        """
+        R, N = q.shape
+        if R == 0 or N == 0:
+            return
+        bad = mask & ~torch.isfinite(q)
+        if bool(bad.any()):
+            kind = "NaN" if bool((mask & torch.isnan(q)).any()) else "infinite"
+            raise ValueError(f"ExperienceQueue.insert: q contains {kind} values at unmasked positions")
+        src = torch.full((R, N), SOURCE_AGENT, dtype=torch.int8, device=self.device)
+        self._insert_rows(rows, obs, action, q, mask, src, N)
+
+    def _insert_rows(self, rows, obs, action, q, mask, src, N) -> None:
+        """Merge into the members ``rows`` (None: all), advance their stamps, record the change."""
+        if rows is None or rows.numel():
+            stamp0 = self.next_stamp if rows is None else self.next_stamp.index_select(0, rows)
+            new_stamp = stamp0[:, None] + torch.arange(N, device=self.device)
             self._merge(rows, obs, action, q, mask, src, new_stamp)
         self.next_stamp.add_(N)  # every offered slot advances the stamp, masked or not
         self.version += 1
         # which members this version changed (None: possibly all), so that potentials can
         # re-prepare only those rows of their cached keys
-        if n_active == 0:
-            rows = torch.zeros(0, dtype=torch.long, device=self.device)
         self.last_change = (self.version, rows)
 
     def _merge(self, rows, obs, action, q, mask, src, new_stamp) -> None:
@@ -273,7 +293,10 @@ class ExperienceQueue(nn.Module):
                 buf.copy_(value)
             else:
                 buf.index_copy_(0, rows, value)
-        self.size.copy_(self.valid.sum(dim=1))
+        if rows is None:
+            self.size.copy_(self.valid.sum(dim=1))
+        else:
+            self.size.index_copy_(0, rows, out["valid"].sum(dim=1))
 
     # ------------------------------------------------------------------ misc
     @torch.no_grad()

@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["monte_carlo_returns", "lengths_to_mask"]
+__all__ = ["monte_carlo_returns", "lengths_to_mask", "reward_to_go"]
 
 
 def lengths_to_mask(lengths: Tensor, T: int) -> Tensor:
@@ -95,6 +95,23 @@ def monte_carlo_returns(
         q = torch.where(mask, q, torch.zeros_like(q))
     else:
         q = q.clone()
+    q = reward_to_go(q, g)
+    if mask is not None:
+        q = torch.where(mask, q, torch.zeros_like(q))
+    return q.to(out_dtype)
+
+
+def reward_to_go(q: Tensor, g: float | Tensor) -> Tensor:
+    """The unchecked core of :func:`monte_carlo_returns`: ``[..., T]`` float64 rewards (zero
+    padded) to ``sum_{k>=t} g^(k-t) r_k``; ``g`` a float or a ``[..., 1]`` float64 tensor.
+
+    ``g == 1`` (the paper's CartPole): a reversed cumulative sum.  Otherwise a log-depth
+    doubling scan, ``ceil(log2 T)`` rounds of one multiply-add each (no ``g^-t`` rescaling,
+    which would overflow for long episodes).
+    """
+    T = q.shape[-1]
+    if isinstance(g, float) and g == 1.0:
+        return q.flip(-1).cumsum(-1).flip(-1)
     shift = 1
     while shift < T:
         # q_t += gamma^shift * q_{t+shift}  (q beyond T is 0); uses the old q.
@@ -102,6 +119,4 @@ def monte_carlo_returns(
         q = torch.cat([q[..., :-shift] + tail, q[..., T - shift :]], dim=-1)
         g = g * g
         shift *= 2
-    if mask is not None:
-        q = torch.where(mask, q, torch.zeros_like(q))
-    return q.to(out_dtype)
+    return q

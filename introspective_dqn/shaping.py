@@ -21,8 +21,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .queue import SOURCE_AGENT, ExperienceQueue
-from .returns import lengths_to_mask, monte_carlo_returns
+from .queue import ExperienceQueue
+from .returns import lengths_to_mask, reward_to_go
 
 __all__ = ["shaping_reward", "IntrospectionRecorder"]
 
@@ -104,6 +104,7 @@ class IntrospectionRecorder(nn.Module):
         self.register_buffer("reward", torch.zeros(P, max_len, dtype=torch.float32, device=dev))
         self.register_buffer("length", torch.zeros(P, dtype=torch.long, device=dev))
         self._rows = torch.arange(P, device=dev)
+        self._row_stride = torch.tensor(max_len, device=dev)
         # Python-side upper bound on max(length): lets record() skip a device sync.
         self._len_bound = 0
 
@@ -118,6 +119,7 @@ class IntrospectionRecorder(nn.Module):
             new = old.new_zeros((P, new_len, *old.shape[2:]))
             new[:, :T] = old
             setattr(self, name, new)
+        self._row_stride = torch.tensor(new_len, device=self.length.device)
 
     @torch.no_grad()
     def record(
@@ -145,13 +147,40 @@ class IntrospectionRecorder(nn.Module):
         pos = self.length  # next free slot; < max_len for every member (checked above)
         # Inactive members also get written at their next free slot: that slot
         # lies beyond their episode, so it is ignored and overwritten later.
-        self.obs[self._rows, pos] = obs.to(device=dev, dtype=torch.float32)
-        self.action[self._rows, pos] = action.to(device=dev, dtype=torch.long)
-        self.reward[self._rows, pos] = reward.to(device=dev, dtype=torch.float32)
+        # one flat index into the [P * T_max] rows of the three buffers (index_copy_ is ~2x
+        # cheaper than a two-index scatter on CPU)
+        flat = torch.addcmul(pos, self._rows, self._row_stride)
+        T = self.max_len
+        self.obs.view(P * T, d).index_copy_(0, flat, obs.to(device=dev, dtype=torch.float32))
+        self.action.view(P * T).index_copy_(0, flat, action.to(device=dev, dtype=torch.long))
+        self.reward.view(P * T).index_copy_(0, flat, reward.to(device=dev, dtype=torch.float32))
         if active is None:
             self.length.add_(1)
         else:
             self.length.add_(active.to(dev))
+
+    @torch.no_grad()
+    def record_steps(self, obs: Tensor, action: Tensor, reward: Tensor, mask: Tensor) -> None:
+        """Append several steps per member at once: the ``mask [P, T]`` steps of ``obs [P, T, d]``,
+        ``action [P, T]``, ``reward [P, T]``, in time order (a member's masked steps are
+        consecutive steps of one episode).  Equal to calling :meth:`record` step by step."""
+        P, T = mask.shape
+        dev = self.length.device
+        mask = mask.to(dev)
+        count = mask.sum(1)
+        before = torch.cumsum(mask, 1) - mask.long()  # masked steps earlier in the row
+        self._len_bound += T
+        if self._len_bound > self.max_len:
+            self._len_bound = int((self.length + count).max())
+            if self._len_bound > self.max_len:
+                self._grow(max(2 * self.max_len, self._len_bound))
+        slot = (self.length[:, None] + before) + self._rows[:, None] * self.max_len  # [P, T]
+        flat = slot[mask]
+        Tm = self.max_len
+        self.obs.view(P * Tm, -1).index_copy_(0, flat, obs.to(device=dev, dtype=torch.float32)[mask])
+        self.action.view(P * Tm).index_copy_(0, flat, action.to(device=dev, dtype=torch.long)[mask])
+        self.reward.view(P * Tm).index_copy_(0, flat, reward.to(device=dev, dtype=torch.float32)[mask])
+        self.length.add_(count)
 
     @torch.no_grad()
     def end_episodes(self, done: Tensor) -> None:
@@ -166,18 +195,21 @@ class IntrospectionRecorder(nn.Module):
                 f"IntrospectionRecorder.end_episodes: done must be a bool tensor [P={P}]"
             )
         done = done.to(self.length.device)
-        lengths = torch.where(done, self.length, 0)
+        rows = torch.nonzero(done).squeeze(1)  # the finished members (usually a few of P)
+        lengths = self.length.index_select(0, rows)
         remaining = torch.where(done, 0, self.length)
         # one host sync for both: the longest finished episode, and the new length bound
         T, self._len_bound = (
-            int(v) for v in torch.stack([lengths.max(), remaining.max()]).tolist()
+            int(v) for v in torch.stack([lengths.max() if rows.numel() else lengths.sum(),
+                                         remaining.max()]).tolist()
         )
         if T > 0:
-            q = monte_carlo_returns(self.reward[:, :T], self.gamma, lengths=lengths)
+            # eq. 3 on the finished members' rows only, then FILTER into just their queues
             mask = lengths_to_mask(lengths, T)
-            self.queue.insert(
-                self.obs[:, :T], self.action[:, :T], q, mask=mask, source=SOURCE_AGENT
-            )
+            r = self.reward[:, :T].index_select(0, rows).to(torch.float64).masked_fill_(~mask, 0.0)
+            q = reward_to_go(r, self.gamma).to(torch.float32)
+            self.queue.insert_rows(rows, self.obs[:, :T].index_select(0, rows),
+                                   self.action[:, :T].index_select(0, rows), q, mask)
         self.length.copy_(remaining)
 
     @torch.no_grad()
@@ -192,6 +224,7 @@ class IntrospectionRecorder(nn.Module):
     def _apply(self, fn, recurse=True):  # keep the cached row index on the buffers' device
         out = super()._apply(fn, recurse)
         self._rows = torch.arange(self.population, device=self.length.device)
+        self._row_stride = torch.tensor(self.max_len, device=self.length.device)
         return out
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[override]
@@ -206,3 +239,4 @@ class IntrospectionRecorder(nn.Module):
         for name in ("obs", "action", "reward"):
             old = getattr(self, name)
             setattr(self, name, old.new_zeros((P, new_len, *old.shape[2:])))
+        self._row_stride = torch.tensor(new_len, device=self.length.device)

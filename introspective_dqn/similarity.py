@@ -180,6 +180,29 @@ class GaussianSimilarity(Similarity):
         )
         return (aug.transpose(1, 2).contiguous(),)
 
+    # ---------------------------------------------- log-domain max-product kernel
+    def prepare_log_keys(self, y: Tensor, log_w: Tensor, match: Tensor) -> Tensor:
+        """Keys of ``max_i g(x, y_i) w_i`` per action, in the log domain: ``[P, d+1, K*C]``.
+
+        ``log g(x, y) + log w = x_w . y_w - |y_w|^2/2 + log w - |x_w|^2/2``, so with
+        column ``(k, i)`` = ``[y_w,i ; log w_i - |y_w,i|^2/2]`` where entry i has action k
+        (``match [P, K, C]``) and ``[0 ; -inf]`` elsewhere, one GEMM against
+        ``[x_w, 1]`` (:meth:`log_query`) and a max over i give, per action k,
+        ``log max_i g_i w_i + |x_w|^2/2`` (``-inf``: no matching entry).  Needs w >= 0.
+        """
+        yw = self.whiten_(y)
+        P, K, C = match.shape
+        bias = log_w.to(torch.float32) - 0.5 * (yw * yw).sum(-1)  # [P, C]
+        kb = torch.where(match, bias[:, None, :], float("-inf"))
+        ky = torch.where(match[..., None], yw[:, None], 0.0)  # [P, K, C, d]
+        aug = torch.cat([ky, kb[..., None]], dim=-1).reshape(P, K * C, -1)
+        return aug.transpose(1, 2).contiguous()
+
+    def log_query(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``([x_w, 1] [P, B, d+1], -|x_w|^2/2 [P, B])``, the query side of :meth:`prepare_log_keys`."""
+        xw = self.whiten_(x)
+        return torch.cat([xw, torch.ones_like(xw[..., :1])], dim=-1), -0.5 * (xw * xw).sum(-1)
+
     def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
         keysT = keys[0]
         xw = self.whiten_(x)

@@ -370,7 +370,13 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
                     a0, _ = agent.act(qfn.values(idx_next), purpose=WatkinsQLambda._RESET_ACTION)
                     action_next = torch.where(done, a0, action_next)
                     if potential is not None:  # Φ(s_0, a_0) of the new episodes, under the updated queue
-                        phi_next = torch.where(done, phi_of(potential, next_obs, action_next), phi_next)
+                        if hasattr(potential, "phi_rows"):  # only the members that reset
+                            rows = torch.from_numpy(finished).to(dev)
+                            phi0 = potential.phi_rows(rows, next_obs.index_select(0, rows)[:, None, :],
+                                                      action_next.index_select(0, rows)[:, None])[:, 0]
+                            phi_next = phi_next.index_copy(0, rows, phi0)
+                        else:
+                            phi_next = torch.where(done, phi_of(potential, next_obs, action_next), phi_next)
 
                 obs, idx, action = next_obs, idx_next, action_next
                 if potential is not None:

@@ -47,7 +47,7 @@ from torchrl.envs.transforms import Transform
 
 from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
 
-__all__ = ["IntrospectiveShaping", "taken_shaping", "TakenShapingStream"]
+__all__ = ["IntrospectiveShaping", "BatchIntrospectiveShaping", "taken_shaping", "TakenShapingStream"]
 
 PHI = "phi"
 PHI_NEXT = "phi_next"
@@ -173,6 +173,96 @@ class IntrospectiveShaping(Transform):
         return observation_spec
 
 
+class BatchIntrospectiveShaping(Transform):
+    """:class:`IntrospectiveShaping` for whole collector batches: a ``Collector(postproc=...)``.
+
+    Same arguments and the same outputs (``("next", "phi")``, ``("next", "phi_next")``
+    and, with ``"greedy"``, ``("next", "shaping")`` / ``("next", "shaped_reward")``), with
+    the same semantics: Φ(s_t, a_t) under the queue as it stands at step t, the episode
+    offered to the queue when it ends, Φ of its last step computed before that.  Instead of
+    one Φ query per env step it processes a ``[..., T]`` batch (time last, the env batch
+    flattened into members) in *rounds*: round k covers, for every sub-env, the steps
+    between its k-th and (k+1)-th episode end in the batch; each round is one Φ query of all
+    T steps, one :meth:`~introspective_dqn.shaping.IntrospectionRecorder.record_steps` and
+    one ``end_episodes``.  A batch with no episode end is one round, so the Python loop runs
+    over episode ends (usually 0-2 per batch), never over steps, and the queue's keys are
+    read once per round instead of once per step (measured in ``benchmarks/bench_dqn.py``).
+
+    It is a collector postproc, not an env transform (appended to an env, TorchRL's spec check
+    rejects it).  It never sees the env's resets: the recorder must start empty (a fresh instance, or
+    ``recorder.reset()``) when a new collector starts, and the collector must not reset
+    mid-episode (``reset_at_each_iter=False``, the default).
+    """
+
+    def __init__(
+        self,
+        potential,
+        recorder: IntrospectionRecorder | None,
+        gamma: float,
+        n_actions: int,
+        next_action: str = "taken",
+        q_fn: Callable[[Tensor], Tensor] | None = None,
+        obs_key: str = "observation",
+        action_key: str = "action",
+    ) -> None:
+        if next_action not in ("taken", "greedy"):
+            raise ValueError(f"BatchIntrospectiveShaping: next_action must be taken|greedy, got {next_action!r}")
+        super().__init__(in_keys=[obs_key], out_keys=[PHI, PHI_NEXT])
+        self.potential, self.recorder = potential, recorder
+        self.gamma, self.n_actions, self.next_action = float(gamma), int(n_actions), next_action
+        self.q_fn = q_fn
+        self.obs_key, self.action_key = obs_key, action_key
+
+    def _bootstrap_action(self, obs: Tensor) -> Tensor:
+        """â ``[P, T]`` in ``obs [P, T, d]``: greedy w.r.t. ``q_fn``, else argmax_a Φ(s', a)."""
+        if self.q_fn is not None:
+            with torch.no_grad():
+                return self.q_fn(obs).argmax(-1)
+        P, T, d = obs.shape
+        A = self.n_actions
+        acts = torch.arange(A, device=obs.device).repeat(P, T)
+        phis = self.potential.phi(obs.repeat_interleave(A, dim=1), acts)
+        return phis.view(P, T, A).argmax(-1)
+
+    @torch.no_grad()
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        shape = td.batch_size
+        T = shape[-1]
+        P = shape[:-1].numel()
+        obs = td.get(self.obs_key).reshape(P, T, -1).float()
+        act = td.get(self.action_key)
+        act = (act.reshape(P, T, -1).argmax(-1) if act.dim() > len(shape) else act.reshape(P, T)).long()
+        nobs = td.get(("next", self.obs_key)).reshape(P, T, -1).float()
+        rew = td.get(("next", "reward")).reshape(P, T).float()
+        term = td.get(("next", "terminated")).reshape(P, T)
+        trunc = td.get(("next", "truncated")).reshape(P, T) & ~term
+        done = term | trunc
+        seg = torch.cumsum(done, 1) - done.long()  # episode ends before step t, per sub-env
+        n_rounds = int(seg[:, -1].max()) + 1
+        phi = torch.zeros(P, T, device=obs.device)
+        phi_next = torch.zeros(P, T, device=obs.device)
+        greedy = self.next_action == "greedy"
+        for k in range(n_rounds):  # over episode boundaries, never over steps
+            in_k = seg == k
+            phi = torch.where(in_k, self.potential.phi(obs, act), phi)
+            need = in_k & ~term & (torch.ones_like(trunc) if greedy else trunc)
+            if greedy or bool(need.any()):  # Φ(s', â), before this round's episodes enter the queue
+                phi_next = torch.where(need, self.potential.phi(nobs, self._bootstrap_action(nobs)), phi_next)
+            if self.recorder is not None:
+                self.recorder.record_steps(obs, act, rew, in_k)  # Alg. 1 line 14
+                ends = (in_k & done).any(1)
+                if k < n_rounds - 1 or bool(ends.any()):
+                    self.recorder.end_episodes(ends)  # Alg. 1 lines 18-22
+        out = (*shape, 1)
+        td.set(("next", PHI), phi.reshape(out))
+        td.set(("next", PHI_NEXT), phi_next.reshape(out))
+        if greedy:
+            f = shaping_reward(phi, phi_next, self.gamma, term)
+            td.set(("next", SHAPING), f.reshape(out))
+            td.set(("next", SHAPED_REWARD), (rew + f).reshape(out).to(td.get(("next", "reward")).dtype))
+        return td
+
+
 def taken_shaping(traj: TensorDictBase, gamma: float) -> Tensor:
     """F_t (``[..., T-1, 1]``) with a' = the next action taken, for steps 0..T-2 of ``traj [..., T]``.
 
@@ -203,9 +293,12 @@ class TakenShapingStream:
     def push(self, batch: TensorDictBase) -> TensorDictBase:
         import tensordict
 
-        seq = batch if self.pending is None else tensordict.cat([self.pending, batch], dim=-1)
+        head = batch[..., :-1]
+        out = head.clone() if self.pending is None else tensordict.cat([self.pending, head], dim=-1)
+        keys = [("next", PHI), ("next", PHI_NEXT), ("next", "done"), ("next", "terminated")]
+        small = batch.select(*keys)  # F needs only these: no second copy of the whole batch
+        seq = small if self.pending is None else tensordict.cat([self.pending.select(*keys), small], dim=-1)
         self.pending = batch[..., -1:].clone()
-        out = seq[..., :-1].clone()
         f = taken_shaping(seq, self.gamma)
         out.set(("next", SHAPING), f)
         out.set(("next", SHAPED_REWARD), out.get(("next", "reward")) + f.to(out.get(("next", "reward")).dtype))

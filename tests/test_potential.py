@@ -194,3 +194,77 @@ def test_incremental_key_preparation_matches_a_fresh_potential():
         act = torch.randint(0, new_actions, (P, 5), generator=g)
         fresh = QueuePotential(queue, sim, rho=0.5)
         torch.testing.assert_close(pot.phi(obs, act), fresh.phi(obs, act), rtol=0, atol=0)
+
+
+# ------------------------------------------------ the log-domain fast path (max_product, q >= 0)
+def nonnegative_queue(P=3, C=12, n=(12, 5, 0), seed=0, zero_q=True):
+    gen = torch.Generator().manual_seed(seed)
+    queue = ExperienceQueue(C, 3, population=P)
+    N = max(n)
+    q = torch.rand(P, N, generator=gen) * 50
+    if zero_q:
+        q[0, :3] = 0.0  # q = 0 entries: log 0 = -inf, their product g * q = 0
+    mask = torch.arange(N)[None] < torch.tensor(n)[:, None]
+    queue.insert(torch.randn(P, N, 3, generator=gen), torch.randint(0, 3, (P, N), generator=gen), q, mask=mask)
+    return queue
+
+
+@pytest.mark.parametrize("cov", [False, True])
+def test_fast_path_matches_bruteforce(cov):
+    queue = nonnegative_queue()
+    if cov:
+        a = np.random.default_rng(1).normal(size=(3, 3)) * 0.3
+        full = np.diag(SIGMA**2) + a @ a.T
+        sim = GaussianSimilarity(cov=torch.tensor(full))
+        inv = np.linalg.inv(full)
+
+        def g(s, t):
+            v = np.asarray(s, np.float64) - np.asarray(t, np.float64)
+            return float(np.exp(-0.5 * v @ inv @ v))
+    else:
+        sim, g = GaussianSimilarity(sigma=torch.tensor(SIGMA)), g_np
+    pot = QueuePotential(queue, sim, rho=torch.tensor([0.2, 1.0, 3.0]))
+    gen = torch.Generator().manual_seed(2)
+    obs = torch.randn(3, 6, 3, generator=gen)
+    action = torch.randint(-1, 5, (3, 6), generator=gen)  # -1, 3, 4: no entry has them
+    got = pot.phi(obs, action)
+    assert pot._fast is not None, "q >= 0 with max_product must take the fast path"
+    want = np.zeros((3, 6))
+    rho = [0.2, 1.0, 3.0]
+    for p in range(3):
+        eo, ea, eq, _ = (t.numpy() for t in queue.entries(p))
+        for b in range(6):
+            prods = [g(obs[p, b].numpy(), eo[i]) * eq[i] for i in range(len(ea)) if ea[i] == action[p, b]]
+            want[p, b] = rho[p] * max(prods) if prods else 0.0
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-4, atol=1e-6)
+    assert (got[2] == 0).all() and (got[(action < 0) | (action >= 3)] == 0).all()
+    # the general kernel (forced by a tiny max_elements budget) agrees
+    slow = QueuePotential(queue, sim, rho=torch.tensor(rho), max_elements=7)
+    np.testing.assert_allclose(slow.phi(obs, action).numpy(), got.numpy(), rtol=1e-5, atol=1e-6)
+    assert slow._fast is None
+
+
+def test_fast_path_falls_back_when_a_negative_q_arrives():
+    queue = nonnegative_queue(zero_q=False)
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    pot = QueuePotential(queue, sim, rho=0.5)
+    obs, act = torch.randn(3, 4, 3), torch.randint(0, 3, (3, 4))
+    pot.phi(obs, act)
+    assert pot._fast is not None
+    mask = torch.zeros(3, 2, dtype=torch.bool)
+    mask[1] = True
+    queue.insert(torch.randn(3, 2, 3), torch.zeros(3, 2, dtype=torch.long), torch.tensor([[0.0, 0], [-5, 9], [0, 0]]),
+                 mask=mask)
+    got = pot.phi(obs, act)
+    assert pot._fast is None  # mixed signs: the general kernel, where eq. 4 is the literal max of products
+    np.testing.assert_allclose(got.numpy(), brute_queue(queue, obs.numpy(), act.numpy(), 0.5, "max_product"),
+                               rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["max_product", "nearest"])
+def test_phi_rows_equals_phi_of_those_members(mode):
+    queue = nonnegative_queue(P=5, n=(12, 5, 0, 7, 12))
+    pot = QueuePotential(queue, GaussianSimilarity(sigma=torch.tensor(SIGMA)), rho=torch.rand(5) + 0.1, mode=mode)
+    obs, act = torch.randn(5, 2, 3), torch.randint(0, 3, (5, 2))
+    rows = torch.tensor([3, 0, 2])
+    torch.testing.assert_close(pot.phi_rows(rows, obs[rows], act[rows]), pot.phi(obs, act)[rows])

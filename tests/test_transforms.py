@@ -107,3 +107,37 @@ def test_collector_stream_equals_one_long_rollout_and_queue_gets_mc_returns():
 def test_bad_next_action_rejected():
     with pytest.raises(ValueError, match="next_action"):
         build(next_action="sometimes")
+
+
+@pytest.mark.parametrize("next_action", ["taken", "greedy"])
+@pytest.mark.parametrize("num_envs,frames_per_batch", [(1, 10), (3, 7)])
+def test_batch_postproc_equals_the_per_step_transform(next_action, num_envs, frames_per_batch):
+    """BatchIntrospectiveShaping as a Collector postproc gives the per-step transform's Φ, F and queue."""
+    import tensordict
+
+    from introspective_dqn.transforms import BatchIntrospectiveShaping
+
+    qf = (lambda obs: torch.stack([obs[..., 0], -obs[..., 0]], -1)) if next_action == "greedy" else None  # noqa: E731
+    runs = {}
+    for mode in ("step", "batch"):
+        env, q, pot = build(num_envs=num_envs, max_steps=9, next_action=next_action, q_fn=qf, seed=5)
+        post = None
+        if mode == "batch":
+            env = make_torchrl_env(num_envs=num_envs, max_steps=9, seed=5)
+            rec = IntrospectionRecorder(q, GAMMA, 9)
+            post = BatchIntrospectiveShaping(pot, rec, GAMMA, 2, next_action=next_action, q_fn=qf)
+        torch.manual_seed(11)  # the same random actions in both runs
+        col = Collector(env, None, frames_per_batch=frames_per_batch * num_envs, total_frames=30 * frames_per_batch
+                        * num_envs, postproc=post)
+        batches = [b.clone() for b in col]  # many episode ends, some batches with two
+        col.shutdown()
+        runs[mode] = (tensordict.cat(batches, dim=-1), q)
+    (a, qa), (b, qb) = runs["step"], runs["batch"]
+    torch.testing.assert_close(a["action"], b["action"], rtol=0, atol=0)
+    keys = [("next", "phi"), ("next", "phi_next")] + ([("next", "shaping")] if next_action == "greedy" else [])
+    for key in keys:
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+    assert (a["next", "phi"] != 0).any()
+    for name in ("obs", "action", "q", "valid", "stamp"):
+        torch.testing.assert_close(getattr(qa, name), getattr(qb, name), rtol=0, atol=0)
+

@@ -4,8 +4,9 @@ Read top to bottom:
 
 * env — ``GymWrapper`` over ``gymnasium.make_vec`` (sync, autoreset DISABLED,
   :mod:`introspective_dqn.envs.torchrl_env`), one sub-env; with shaping, the
-  :class:`~introspective_dqn.transforms.IntrospectiveShaping` transform is
-  appended — the same component a hand-written TorchRL pipeline uses;
+  collector's ``postproc`` is :class:`~introspective_dqn.transforms.BatchIntrospectiveShaping`,
+  the per-batch form of the :class:`~introspective_dqn.transforms.IntrospectiveShaping`
+  env transform a hand-written TorchRL pipeline appends (tested equal to it, step for step);
 * policy — the Q-network (``qfunction=mlp``: ``observation -> embed ->
   action_value``; ``qfunction=tile``: a linear head over tiles), ``QValueModule``
   (greedy action) and ``EGreedyModule`` (ε linear from ``eps_start`` to
@@ -66,7 +67,7 @@ from introspective_dqn.similarity import EmbeddingSimilarity
 from introspective_dqn.transforms import (
     SHAPED_REWARD,
     SHAPING,
-    IntrospectiveShaping,
+    BatchIntrospectiveShaping,
     TakenShapingStream,
 )
 
@@ -135,13 +136,14 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
         similarity = EmbeddingSimilarity(snapshot_net, bandwidth=cfg.similarity.bandwidth)
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, dev, similarity=similarity)
     env = TransformedEnv(base_env)
-    stream = None
+    stream = shaper = None
     if potential is not None:
         def greedy_q(obs: torch.Tensor) -> torch.Tensor:
             return qnet(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["action_value"]
 
-        env.append_transform(IntrospectiveShaping(potential, recorder, a.gamma, n_actions, sh.next_action,
-                                                  q_fn=greedy_q))
+        # the batch form of the IntrospectiveShaping transform, as the collector's postproc: one
+        # Φ query per collector batch (and episode end) instead of one per env step
+        shaper = BatchIntrospectiveShaping(potential, recorder, a.gamma, n_actions, sh.next_action, q_fn=greedy_q)
         if sh.next_action == "taken":
             stream = TakenShapingStream(a.gamma)
     # ALGO LOGIC: replay buffer, DQN loss + value estimator, target updater, optimiser
@@ -230,7 +232,7 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
     every = cfg.train.checkpoint_every
     # ENV: the collector gets the frames still to go (none left: a checkpoint at the very end)
     collector = Collector(env, policy, frames_per_batch=a.train_frequency, total_frames=max(frames - collected, 1),
-                          device=dev, auto_register_policy_transforms=False)
+                          device=dev, auto_register_policy_transforms=False, postproc=shaper)
     it = iter(collector) if collected < frames else iter(())
     if ckpt is not None:  # after the collector's set-up draws: the run continues the saved streams
         torch.set_rng_state(ckpt["rng"]["torch"])
