@@ -11,10 +11,16 @@ Usage::
     python benchmarks/bench_potential.py [--mode max_product|nearest] [--device cpu|cuda]
         [--budget-s 0.25] [--threads N]
 
-It then measures the whole-training throughput ratio: the tile-coded Q(λ) loop
-on CartPole with P = 32 members for the same number of env steps, introspective
-(queue potential at C = 1k and 10k) against unshaped (``--train-frames`` steps
-per member; target ≤ 1.5× the unshaped time at C = 1k).
+It then measures the whole-training throughput ratio (agent-steps/s, unshaped /
+introspective) of the tile-coded Q(λ) loop on CartPole with P = 32 members, queue
+potential at C = 1k and 10k (target ≤ 1.5× at C = 1k), in two regimes:
+
+* ``from scratch``: ``--train-frames`` env steps per member from the start, where
+  episodes last ~10-30 steps and some member ends an episode on almost every step
+  (the episode-end work -- eq. 3, FILTER, re-preparing that member's keys, the new
+  episode's first Φ -- runs nearly every step): the worst case;
+* ``whole run``: ``--whole-episodes`` episodes per member (0: skip), as a real run
+  goes; episodes lengthen as the agents learn, so the per-step Φ dominates.
 """
 
 from __future__ import annotations
@@ -107,29 +113,35 @@ def main() -> None:
     )
     ap.add_argument("--train-frames", type=int, default=4000, help="env steps per member, training ratio")
     ap.add_argument("--skip-training", action="store_true")
+    ap.add_argument("--whole-episodes", type=int, default=200, help="episodes per member, whole-run ratio")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with torch.inference_mode():
         bench_potential(args.mode, torch.device(args.device), args.budget_s)
     if not args.skip_training:
-        bench_training(args.train_frames, args.mode)
+        bench_training(args.train_frames, args.mode, whole_episodes=args.whole_episodes)
 
 
-def bench_training(frames: int, mode: str, P: int = 32) -> None:
-    """Whole-training agent-steps/s, introspective vs unshaped, same env steps, P members."""
+def bench_training(frames: int, mode: str, P: int = 32, whole_episodes: int = 200) -> None:
+    """Training agent-steps/s, introspective vs unshaped, P members: from scratch and a whole run."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from bench_q_lambda import learner
+    from bench_q_lambda import learner, whole_run
 
-    print(f"\nwhole training, tile Q(λ) on CartPole, P={P}, {frames} env steps per member, threads=1")
-    base = learner(P, P * frames, ["shaping=none"])
-    print(f"  unshaped              {base:>9,.0f} agent-steps/s")
-    for C in (1_000, 10_000):
-        sps = learner(P, P * frames, ["shaping=introspective", f"shaping.capacity={C}", f"shaping.mode={mode}"])
-        print(f"  introspective C={C:<6} {sps:>9,.0f} agent-steps/s   time ratio vs unshaped {base / sps:.2f}x"
-              + ("   (target <= 1.5x)" if C == 1_000 else ""))
+    cases = [("from scratch", f"{frames} env steps per member",
+              lambda ov: (learner(P, P * frames, ov), P * frames))]
+    if whole_episodes:
+        cases.append(("whole run", f"{whole_episodes} episodes per member", lambda ov: whole_run(P, whole_episodes, ov)))
+    for name, what, run in cases:
+        print(f"\ntraining, {name}: tile Q(λ) on CartPole, P={P}, {what}, threads=1")
+        base, n = run(["shaping=none"])
+        print(f"  unshaped              {base:>9,.0f} agent-steps/s  ({n:,} agent-steps)")
+        for C in (1_000, 10_000):
+            sps, n = run(["shaping=introspective", f"shaping.capacity={C}", f"shaping.mode={mode}"])
+            print(f"  introspective C={C:<6} {sps:>9,.0f} agent-steps/s  ({n:,} agent-steps)   "
+                  f"time ratio vs unshaped {base / sps:.2f}x" + ("   (target <= 1.5x)" if C == 1_000 else ""))
 
 
 if __name__ == "__main__":
