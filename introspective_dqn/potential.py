@@ -43,14 +43,15 @@ Log-domain fast path (``QueuePotential``, ``mode="max_product"``, a
 :class:`~introspective_dqn.similarity.GaussianSimilarity`, every valid q >= 0 --
 always so on CartPole, whose rewards are +1).  For w >= 0 and g = exp(e),
 ``max_i g_i q_i = exp(max_i (e_i + log q_i))``, and ``e_i + log q_i`` is bilinear in
-augmented vectors; so the keys of *every* action are stored side by side
-(``[P, d+1, K*C]``, entries of other actions at ``-inf``) and a query is one GEMM,
-one max over C, a gather of the queried action's column and one exp of ``[P, B]``:
-no ``[P, B, C]`` gather, mask, exp or product.  It is mathematically identical to
-the kernel above (float32 rounding apart, ~1e-6 relative; the kernel's flush of
-``g < 2e-35`` to 0 is not applied, a difference below ``2e-35 * q``).  Mixed-sign q
-(e.g. Mario's death penalty), ``"nearest"``, other similarities, or a
-``[P, B, K*C]`` product over ``max_elements`` use the kernel.
+augmented vectors; the action match is K more rows (0 where entry i has action k,
+-1e30 elsewhere) picked by a one-hot of the queried action.  So the keys are
+``[P, d+1+K, C]`` and a query is one GEMM, one max over C and one exp of ``[P, B]``:
+no ``[P, B, C]`` gather, mask, exp or product, and fewer bytes read per query than the
+kernel's keys and penalty table.  It is mathematically identical to the kernel above
+(float32 rounding apart, ~1e-6 relative; the kernel's flush of ``g < 2e-35`` to 0 is
+not applied, a difference below ``2e-35 * q``).  Mixed-sign q (e.g. Mario's death
+penalty), ``"nearest"``, other similarities, or a ``[P, B, C]`` product over
+``max_elements`` use the kernel.
 """
 
 from __future__ import annotations
@@ -259,7 +260,7 @@ class QueuePotential:
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
         self._penalty: Tensor | None = None
-        # log-domain fast path (module docstring): keys [P, d+1, K*C], or None where it does not apply
+        # log-domain fast path (module docstring): keys [P, d+1+K, C], or None where it does not apply
         self._fast_key: tuple | None = None
         self._fast: Tensor | None = None
         self._fast_K = 0
@@ -335,19 +336,18 @@ class QueuePotential:
                     self._fast.index_copy_(0, rows, fresh)
                     return self._fast
             K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
-            if bool((q.valid & (q.q < 0)).any()) or q.population * K * q.capacity > self.max_elements:
+            if bool((q.valid & (q.q < 0)).any()) or q.population * q.capacity > self.max_elements:
                 self._fast = None
             else:
                 self._fast, self._fast_K = self._fast_rows(None, K)[0], K
         return self._fast
 
     def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor) -> Tensor:
-        P, B = action.shape
         K = self._fast_K
-        x1, half_sq = self.similarity.log_query(obs)
-        best = torch.bmm(x1, keys).view(P, B, K, -1).amax(dim=-1)  # [P, B, K]: log max g q + |x_w|^2/2
         a = action.clamp(min=0, max=K - 1)
-        out = best.gather(-1, a[..., None]).squeeze(-1).add_(half_sq).exp_()
+        x1, half_sq = self.similarity.log_query(obs, a, K)
+        best = torch.bmm(x1, keys).amax(dim=-1)  # [P, B]: log max_{a_i = a} g_i q_i + |x_w|^2/2
+        out = best.add_(half_sq).exp_()
         return torch.where(a == action, out, 0.0)  # an action outside [0, K) (no entry has it): 0
 
     @torch.no_grad()
@@ -434,10 +434,6 @@ class DemonstrationPotential(nn.Module):
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
         self._penalty: Tensor | None = None
-        # log-domain fast path (module docstring): keys [P, d+1, K*C], or None where it does not apply
-        self._fast_key: tuple | None = None
-        self._fast: Tensor | None = None
-        self._fast_K = 0
 
     @classmethod
     def from_demos(

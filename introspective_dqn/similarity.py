@@ -181,27 +181,31 @@ class GaussianSimilarity(Similarity):
         return (aug.transpose(1, 2).contiguous(),)
 
     # ---------------------------------------------- log-domain max-product kernel
+    #: finite "minus infinity" of the action-indicator rows (finite, so that 0 * it is 0)
+    _NO_MATCH = -1e30
+
     def prepare_log_keys(self, y: Tensor, log_w: Tensor, match: Tensor) -> Tensor:
-        """Keys of ``max_i g(x, y_i) w_i`` per action, in the log domain: ``[P, d+1, K*C]``.
+        """Keys of ``max_i g(x, y_i) w_i`` restricted to the queried action: ``[P, d+1+K, C]``.
 
-        ``log g(x, y) + log w = x_w . y_w - |y_w|^2/2 + log w - |x_w|^2/2``, so with
-        column ``(k, i)`` = ``[y_w,i ; log w_i - |y_w,i|^2/2]`` where entry i has action k
-        (``match [P, K, C]``) and ``[0 ; -inf]`` elsewhere, one GEMM against
-        ``[x_w, 1]`` (:meth:`log_query`) and a max over i give, per action k,
-        ``log max_i g_i w_i + |x_w|^2/2`` (``-inf``: no matching entry).  Needs w >= 0.
+        ``log g(x, y) + log w = x_w . y_w - |y_w|^2/2 + log w - |x_w|^2/2``.  Column i holds
+        ``[y_w,i ; log w_i - |y_w,i|^2/2 ; m_i]`` where ``m_i[k]`` is 0 if entry i has action k
+        (``match [P, K, C]``) and -1e30 otherwise (the bias is ``-inf`` for an entry with no
+        action, i.e. invalid).  Against the query ``[x_w, 1, onehot(a)]`` (:meth:`log_query`)
+        one GEMM gives ``log(g_i w_i) + |x_w|^2/2`` for the entries with action a and about
+        -1e30 for the others, so a max over i and one exp give eq. 4's max.  Needs w >= 0.
         """
-        yw = self.whiten_(y)
-        P, K, C = match.shape
-        bias = log_w.to(torch.float32) - 0.5 * (yw * yw).sum(-1)  # [P, C]
-        kb = torch.where(match, bias[:, None, :], float("-inf"))
-        ky = torch.where(match[..., None], yw[:, None], 0.0)  # [P, K, C, d]
-        aug = torch.cat([ky, kb[..., None]], dim=-1).reshape(P, K * C, -1)
-        return aug.transpose(1, 2).contiguous()
+        yw = self.whiten_(y)  # [P, C, d]
+        bias = log_w.to(torch.float32) - 0.5 * (yw * yw).sum(-1)
+        bias = torch.where(match.any(1), bias, float("-inf"))
+        ind = torch.zeros(match.shape, dtype=torch.float32, device=yw.device).masked_fill_(~match, self._NO_MATCH)
+        return torch.cat([yw.transpose(1, 2), bias[:, None, :], ind], dim=1).contiguous()
 
-    def log_query(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """``([x_w, 1] [P, B, d+1], -|x_w|^2/2 [P, B])``, the query side of :meth:`prepare_log_keys`."""
+    def log_query(self, x: Tensor, action: Tensor, K: int) -> tuple[Tensor, Tensor]:
+        """``([x_w, 1, onehot(action)] [P, B, d+1+K], -|x_w|^2/2 [P, B])``, the query side of
+        :meth:`prepare_log_keys`; ``action`` must lie in ``[0, K)``."""
         xw = self.whiten_(x)
-        return torch.cat([xw, torch.ones_like(xw[..., :1])], dim=-1), -0.5 * (xw * xw).sum(-1)
+        onehot = torch.nn.functional.one_hot(action, K).to(xw.dtype)
+        return torch.cat([xw, torch.ones_like(xw[..., :1]), onehot], dim=-1), -0.5 * (xw * xw).sum(-1)
 
     def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
         keysT = keys[0]

@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
                        f"hydra.sweep.dir={sweep}", *args.override])
         t_an = run([sys.executable, "-m", "introspective_dqn.analyze", str(sweep), "--baseline", baseline,
                     "--ignore", "experiment", "--ignore", "demos", "--ignore", "train.*", "--out", str(Path(args.out) / name),
-                    "--no-progress", *extra])
+                    "--no-progress", "--figure", name, *extra])
         timings.append((name, t_train, t_an))
     print("\nwall time per preset (train sweep, analysis):")
     for name, t_train, t_an in timings:
