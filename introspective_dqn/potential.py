@@ -492,13 +492,21 @@ class EmbeddingQueuePotential(QueuePotential):
         self._h_stamp: Tensor | None = None
         self._h_valid: Tensor | None = None
         self._h_version = -1
+        self._h_key: tuple | None = None
         self.n_full_embeds = 0
         self.n_new_embeds = 0
 
     def embeddings(self) -> Tensor:
         """The cached ``[P, C, H]`` entry embeddings (after bringing the cache up to date)."""
-        self._prepared()
-        assert self._h is not None
+        q, sim = self.queue, self.similarity
+        key = (q.version, sim.version, q.obs.device)
+        if key != self._h_key or self._h is None:
+            with torch.no_grad():
+                h = self._embed_entries()
+                sim.update_bandwidth(h, q.valid)
+                self._h, self._h_stamp, self._h_valid = h, q.stamp.clone(), q.valid.clone()
+                self._h_version = sim.version
+            self._h_key = key
         return self._h
 
     @torch.no_grad()
@@ -531,11 +539,27 @@ class EmbeddingQueuePotential(QueuePotential):
         key = (q.version, sim.version, q.obs.device)
         if key != self._cache_key or self._penalty is None:
             with torch.no_grad():
-                h = self._embed_entries()
-                sim.update_bandwidth(h, q.valid)
-                self._keys = sim.prepare_embedded(h)
+                self._keys = sim.prepare_embedded(self.embeddings())
                 self._penalty = action_penalty_table(q.action, q.valid)
-                self._h, self._h_stamp, self._h_valid = h, q.stamp.clone(), q.valid.clone()
-                self._h_version = sim.version
             self._cache_key = key
         return self._keys, self._penalty
+
+    def _prepared_fast(self) -> Tensor | None:
+        """The log-domain keys (module docstring) over the cached entry embeddings."""
+        q, sim = self.queue, self.similarity
+        if self.mode != "max_product":
+            return None
+        key = (q.version, sim.version, q.obs.device)
+        if key == self._fast_key:
+            return self._fast
+        self._fast_key = key
+        with torch.no_grad():
+            if bool((q.valid & (q.q < 0)).any()) or q.population * q.capacity > self.max_elements:
+                self._fast = None
+                return None
+            h = self.embeddings()
+            K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
+            match = (q.action[:, None, :] == torch.arange(K, device=q.action.device)[None, :, None]) & q.valid[:, None, :]
+            self._fast = sim.prepare_log_keys_embedded(h, torch.log(q.q.clamp(min=0.0)), match)
+            self._fast_K = K
+        return self._fast

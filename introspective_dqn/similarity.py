@@ -315,6 +315,15 @@ class EmbeddingSimilarity(Similarity):
         self.update_bandwidth(h)
         return self.prepare_embedded(h)
 
+    def prepare_log_keys_embedded(self, h: Tensor, log_w: Tensor, match: Tensor) -> Tensor:
+        """:meth:`GaussianSimilarity.prepare_log_keys` over already-embedded states ``h [P, C, H]``."""
+        return self._gauss.prepare_log_keys(h * self._inv_bw(h), log_w, match)
+
+    def log_query(self, x: Tensor, action: Tensor, K: int) -> tuple[Tensor, Tensor]:
+        """:meth:`GaussianSimilarity.log_query` of the embedded queries ``h(x)``."""
+        h = self.embed(x)
+        return self._gauss.log_query(h * self._inv_bw(h), action, K)
+
     def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
         h = self.embed(x)
         return self._gauss.from_keys(h * self._inv_bw(h), keys)

@@ -92,3 +92,15 @@ def test_gaussian_similarity_unchanged_by_version_key():
     q.insert(torch.zeros(1, 2, 2), torch.zeros(1, 2, dtype=torch.long), torch.ones(1, 2))
     pot = QueuePotential(q, GaussianSimilarity(sigma=1.0))
     assert float(pot.phi(torch.zeros(1, 1, 2), torch.zeros(1, 1, dtype=torch.long))) == 1.0
+
+
+def test_embedding_log_domain_path_matches_the_masked_kernel():
+    trunk, snap, sim, q, pot = setup()
+    slow = EmbeddingQueuePotential(q, sim, rho=1.0, max_elements=7)  # budget too small: the masked kernel
+    obs, act = torch.randn(1, 5, 4), torch.randint(0, 3, (1, 5))  # action 2: no entry has it
+    got = pot.phi(obs, act)
+    assert pot._fast is not None and slow._prepared_fast() is None
+    torch.testing.assert_close(got, slow.phi(obs, act), rtol=1e-5, atol=1e-7)
+    assert (got[act == 2] == 0).all() and (got[act < 2] > 0).all()
+    q.insert(torch.randn(1, 5, 4), torch.zeros(1, 5, dtype=torch.long), torch.rand(1, 5) + 2)  # the queue moves on
+    torch.testing.assert_close(pot.phi(obs, act), slow.phi(obs, act), rtol=1e-5, atol=1e-7)
