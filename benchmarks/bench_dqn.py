@@ -2,6 +2,8 @@
 
     python benchmarks/bench_dqn.py [--frames 15000] [--capacity 10000] [--repeats 1]
 
+With ``--repeats N`` the cases run round-robin N times and each case's best run counts.
+
 Each case runs the real ``train_dqn`` loop (collector, transform, replay, DQNLoss) on
 CartPole-v1 with one thread; learning starts at a third of the run so both sampling and
 training are timed.  Targets (issue 4): raw ≤ 1.15× and embedding ≤ 1.3× the unshaped
@@ -80,11 +82,14 @@ def main() -> None:
     ap.add_argument("--env-steps", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    fps = {}
-    for name, ov in CASES.items():
-        print(f"{name} (C={args.capacity}, {args.frames} frames)", flush=True)
-        fps[name] = max(run_case(ov, args.frames, args.capacity) for _ in range(args.repeats))
-        print(f"  {fps[name]:.0f} frames/s", flush=True)
+    runs: dict[str, list[float]] = {name: [] for name in CASES}
+    for r in range(args.repeats):  # round robin, so that a slow phase of a shared machine hits every case
+        for name, ov in CASES.items():
+            print(f"{name} (C={args.capacity}, {args.frames} frames, repeat {r + 1}/{args.repeats})", flush=True)
+            runs[name].append(run_case(ov, args.frames, args.capacity))
+            print(f"  {runs[name][-1]:.0f} frames/s", flush=True)
+    fps = {name: max(v) for name, v in runs.items()}  # best of the repeats: the least disturbed run
+    print("frames/s (best of repeats): " + ", ".join(f"{k} {v:.0f}" for k, v in fps.items()))
     base = fps["unshaped"]
     for name in list(CASES)[1:]:
         target = 1.15 if name.endswith("raw") else 1.3
