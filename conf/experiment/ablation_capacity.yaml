@@ -9,7 +9,8 @@
 # job is several times slower than the 100 one).
 # Paper settings, 1000 episodes and 30 seeds (population=30) from base/paper_cartpole.yaml; the
 # sweep runs conditions, never seeds (to split seeds: population=10 'seed=range(0,30,10)').
-# Cost: 5 jobs on 2 joblib workers, 3 rounds of 1-several h on this machine.
+# Cost: 5 jobs on 2 joblib workers; Φ's cost grows about linearly with the capacity
+# (benchmarks/bench_potential.py), so the 10k-entry jobs take several times the 1k ones (~15-20 min).
 defaults:
   - base/paper_cartpole
   - override /shaping: introspective

@@ -9,7 +9,7 @@
 # CartPole, paper settings, 1000 episodes and 30 seeds (population=30) from
 # base/paper_cartpole.yaml; the sweep runs conditions, never seeds (to split seeds:
 # population=10 'seed=range(0,30,10)'). For the Q(lambda) reference add a paper_cartpole_fig1 run.
-# Cost: 2 jobs, about 1-2 h each on this machine.
+# Cost: 2 introspective jobs, ~15-20 min each on one core (as paper_cartpole_fig1's).
 defaults:
   - base/paper_cartpole
   - override /shaping: introspective

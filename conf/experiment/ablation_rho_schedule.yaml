@@ -12,7 +12,7 @@
 # CartPole, paper settings, 1000 episodes and 30 seeds (population=30) from
 # base/paper_cartpole.yaml; the sweep runs conditions, never seeds (to split seeds:
 # population=10 'seed=range(0,30,10)').
-# Cost: 3 jobs on 2 joblib workers, 2 rounds of 1-2 h on this machine.
+# Cost: 3 introspective jobs on 2 joblib workers, ~15-20 min each (as paper_cartpole_fig1's).
 defaults:
   - base/paper_cartpole
   - override /shaping: introspective

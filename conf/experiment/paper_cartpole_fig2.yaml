@@ -9,7 +9,8 @@
 # lambda with --baseline shaping=none,agent.lam=L (or on the job folders of that lambda).
 # Paper settings, 1000 episodes and 30 seeds (population=30) from base/paper_cartpole.yaml; the
 # sweep runs conditions, never seeds (to split seeds: population=10 'seed=range(0,30,10)').
-# Cost: 8 jobs on 2 joblib workers, about 4 rounds of 1-2 h on this machine.
+# Cost: 8 jobs on 2 joblib workers; each job 3-25 min on one core (paper_cartpole_fig1's are
+# 3.5 and 15.4 min at lambda = 0.25; longer traces at higher lambda cost more per step).
 defaults:
   - base/paper_cartpole
   - override /shaping: introspective

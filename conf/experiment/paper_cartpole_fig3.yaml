@@ -19,7 +19,8 @@
 # rho: introspective 0.2 (the paper's), RLfD 100, from conf/shaping/{introspective,rlfd}.yaml.
 # Paper settings, 1000 episodes and 30 seeds (population=30) from base/paper_cartpole.yaml; the
 # sweep runs conditions, never seeds (to split seeds: population=10 'seed=range(0,30,10)').
-# Cost: 3 jobs on 2 joblib workers, about 2 rounds of 1-2 h on this machine.
+# Cost (measured, one core each, shared machine): plain 3.7 min (3.6M agent steps), RLfD 18.1 min
+# (20.6M), introspective 21.9 min (23.7M): ~26 min on the 2 joblib workers.
 defaults:
   - base/paper_cartpole
   - _self_
