@@ -8,9 +8,12 @@ is atomic on POSIX), so a crash mid-write leaves the previous checkpoint intact.
 from __future__ import annotations
 
 import os
+import random
 import tempfile
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -46,3 +49,21 @@ def load_checkpoint(run_dir: str) -> dict[str, Any] | None:
     if not os.path.exists(path):
         return None
     return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def rng_state(gym_envs: Sequence = ()) -> dict[str, Any]:
+    """The process's torch / numpy / random generators and the ``np_random`` of ``gym_envs``."""
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
+            "env": [e.unwrapped.np_random.bit_generator.state for e in gym_envs]}
+
+
+def restore_rng(state: dict[str, Any], gym_envs: Sequence = (), process: bool = True, envs: bool = True) -> None:
+    """Undo :func:`rng_state`; ``process`` / ``envs`` restore only one part (a learner may need
+    the envs' generators before building its collector, and the process's after)."""
+    if envs:
+        for e, st in zip(gym_envs, state["env"], strict=True):
+            e.unwrapped.np_random.bit_generator.state = st
+    if process:
+        torch.set_rng_state(state["torch"])
+        np.random.set_state(state["numpy"])
+        random.setstate(state["random"])

@@ -202,12 +202,9 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
     agent = WatkinsQLambda(qfn, a.gamma, a.lam, a.alpha, a.epsilon, torch.tensor(seeds),
                            a.trace_threshold, a.max_trace_len, a.normalize_alpha)
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, a.gamma, dev)
-    ckpt = load_checkpoint(out_dir) if cfg.resume else None
-    if ckpt is not None:
-        _check_same_run(ckpt["config"], cfg, out_dir)
-        if ckpt["finished"]:
-            print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
-            return ckpt["summary"]
+    ckpt, finished = checkpoint_to_resume(cfg, out_dir)
+    if finished is not None:
+        return finished
     monitor = RunMonitor(out_dir, cfg.logging.tensorboard, _flat_hparams(cfg),
                          resume=ckpt["monitor"] if ckpt else None)
     print(f"TensorBoard logs: {monitor.tb_dir}\n  view with: tensorboard --logdir {monitor.tb_dir}")
@@ -483,6 +480,22 @@ def _flat_hparams(cfg: Config) -> dict:
 
 # ============================================================== entry point
 _NOT_COMPARED = ("resume", "overwrite", "logging", "train", "threads")
+
+
+def checkpoint_to_resume(cfg: Config, out_dir: str) -> tuple[dict | None, dict | None]:
+    """``(checkpoint to resume from or None, summary if that run already finished or None)``.
+
+    Every learner starts with this: ``resume=true`` picks up ``out_dir/checkpoint.pt`` if it
+    belongs to the same run (:func:`_check_same_run`); a finished run is not run again.
+    """
+    ckpt = load_checkpoint(out_dir) if cfg.resume else None
+    if ckpt is None:
+        return None, None
+    _check_same_run(ckpt["config"], cfg, out_dir)
+    if ckpt["finished"]:
+        print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
+        return ckpt, ckpt["summary"]
+    return ckpt, None
 
 
 def _check_same_run(saved: dict, cfg: Config, out_dir: str) -> None:

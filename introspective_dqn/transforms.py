@@ -173,7 +173,7 @@ class IntrospectiveShaping(Transform):
         return observation_spec
 
 
-class BatchIntrospectiveShaping(Transform):
+class BatchIntrospectiveShaping(IntrospectiveShaping):
     """:class:`IntrospectiveShaping` for whole collector batches: a ``Collector(postproc=...)``.
 
     Same arguments and the same outputs (``("next", "phi")``, ``("next", "phi_next")``
@@ -188,32 +188,14 @@ class BatchIntrospectiveShaping(Transform):
     over episode ends (usually 0-2 per batch), never over steps, and the queue's keys are
     read once per round instead of once per step (measured in ``benchmarks/bench_dqn.py``).
 
-    It is a collector postproc, not an env transform (appended to an env, TorchRL's spec check
-    rejects it).  It never sees the env's resets: the recorder must start empty (a fresh instance, or
+    It takes :class:`IntrospectiveShaping`'s arguments; appended to an env it behaves as that
+    per-step transform, and as a collector postproc it shapes whole batches.  As a postproc it
+    never sees the env's resets: the recorder must start empty (a fresh instance, or
     ``recorder.reset()``) when a new collector starts, and the collector must not reset
     mid-episode (``reset_at_each_iter=False``, the default).
     """
 
-    def __init__(
-        self,
-        potential,
-        recorder: IntrospectionRecorder | None,
-        gamma: float,
-        n_actions: int,
-        next_action: str = "taken",
-        q_fn: Callable[[Tensor], Tensor] | None = None,
-        obs_key: str = "observation",
-        action_key: str = "action",
-    ) -> None:
-        if next_action not in ("taken", "greedy"):
-            raise ValueError(f"BatchIntrospectiveShaping: next_action must be taken|greedy, got {next_action!r}")
-        super().__init__(in_keys=[obs_key], out_keys=[PHI, PHI_NEXT])
-        self.potential, self.recorder = potential, recorder
-        self.gamma, self.n_actions, self.next_action = float(gamma), int(n_actions), next_action
-        self.q_fn = q_fn
-        self.obs_key, self.action_key = obs_key, action_key
-
-    def _bootstrap_action(self, obs: Tensor) -> Tensor:
+    def _bootstrap_actions(self, obs: Tensor) -> Tensor:
         """â ``[P, T]`` in ``obs [P, T, d]``: greedy w.r.t. ``q_fn``, else argmax_a Φ(s', a)."""
         if self.q_fn is not None:
             with torch.no_grad():
@@ -247,7 +229,7 @@ class BatchIntrospectiveShaping(Transform):
             phi = torch.where(in_k, self.potential.phi(obs, act), phi)
             need = in_k & ~term & (torch.ones_like(trunc) if greedy else trunc)
             if greedy or bool(need.any()):  # Φ(s', â), before this round's episodes enter the queue
-                phi_next = torch.where(need, self.potential.phi(nobs, self._bootstrap_action(nobs)), phi_next)
+                phi_next = torch.where(need, self.potential.phi(nobs, self._bootstrap_actions(nobs)), phi_next)
             if self.recorder is not None:
                 self.recorder.record_steps(obs, act, rew, in_k)  # Alg. 1 line 14
                 ends = (in_k & done).any(1)

@@ -86,11 +86,11 @@ def make_q_network(cfg: Config, obs_dim: int, n_actions: int) -> TensorDictSeque
 
 
 def train_dqn(cfg: Config, out_dir: str) -> dict:
-    from introspective_dqn.checkpoint import load_checkpoint, save_checkpoint
+    from introspective_dqn.checkpoint import restore_rng, rng_state, save_checkpoint
     from introspective_dqn.train import (
         GracefulExit,
-        _check_same_run,
         _flat_hparams,
+        checkpoint_to_resume,
         log_queue,
         make_shaping,
         rho_at,
@@ -104,12 +104,9 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
     if cfg.similarity.name == "embedding" and cfg.qfunction.name != "mlp" and sh.name == "introspective":
         raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
-    ckpt = load_checkpoint(out_dir) if cfg.resume else None
-    if ckpt is not None:
-        _check_same_run(ckpt["config"], cfg, out_dir)
-        if ckpt["finished"]:
-            print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
-            return ckpt["summary"]
+    ckpt, finished = checkpoint_to_resume(cfg, out_dir)
+    if finished is not None:
+        return finished
 
     # TRY NOT TO MODIFY: seeding
     random.seed(cfg.seed)
@@ -187,8 +184,7 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
             "rho": potential.rho if potential is not None else None,
             "embedding_snapshot": snapshot_net.state_dict() if snapshot_net is not None else None,
             "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0,
-            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
-                    "env": [e.unwrapped.np_random.bit_generator.state for e in sub_envs]},
+            "rng": rng_state(sub_envs),
             "loop": {"lengths": lengths, "returns": returns, "ep_count": ep_count, "steps_seen": steps_seen,
                      "collected": collected, "n_updates": n_updates, "t_sampling": t_sampling,
                      "t_training": t_training, "last_log": last_log, "traj_next": traj_next,
@@ -216,8 +212,7 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
         collected, n_updates, last_log = lp["collected"], lp["n_updates"], lp["last_log"]
         t_sampling, t_training, traj_base = lp["t_sampling"], lp["t_training"], lp["traj_next"]
         elapsed_before = lp["elapsed"]
-        for e, st in zip(sub_envs, ckpt["rng"]["env"], strict=True):
-            e.unwrapped.np_random.bit_generator.state = st
+        restore_rng(ckpt["rng"], sub_envs, process=False)
         print(f"resuming {out_dir} from its checkpoint at frame {collected}, episode {ep_count} "
               f"(the in-flight episode restarts from a fresh start state)")
 
@@ -235,9 +230,7 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
                           device=dev, auto_register_policy_transforms=False, postproc=shaper)
     it = iter(collector) if collected < frames else iter(())
     if ckpt is not None:  # after the collector's set-up draws: the run continues the saved streams
-        torch.set_rng_state(ckpt["rng"]["torch"])
-        np.random.set_state(ckpt["rng"]["numpy"])
-        random.setstate(ckpt["rng"]["random"])
+        restore_rng(ckpt["rng"], envs=False)
     with GracefulExit() as stop:
         while True:
             t0 = time.perf_counter()

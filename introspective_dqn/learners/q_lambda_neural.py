@@ -123,15 +123,15 @@ class NeuralWatkinsQLambda:
 
 
 def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
-    from introspective_dqn.checkpoint import load_checkpoint, save_checkpoint
+    from introspective_dqn.checkpoint import restore_rng, rng_state, save_checkpoint
     from introspective_dqn.envs.torchrl_env import make_torchrl_env
     from introspective_dqn.monitor import RunMonitor
     from introspective_dqn.shaping import shaping_reward
     from introspective_dqn.similarity import EmbeddingSimilarity
     from introspective_dqn.train import (
         GracefulExit,
-        _check_same_run,
         _flat_hparams,
+        checkpoint_to_resume,
         log_queue,
         make_shaping,
         phi_of,
@@ -143,12 +143,9 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
     seeds = [cfg.seed + k for k in range(P)]
     if cfg.device != "cpu":
         raise ConfigError("agent=q_lambda qfunction=mlp runs on device=cpu")
-    ckpt = load_checkpoint(out_dir) if cfg.resume else None
-    if ckpt is not None:
-        _check_same_run(ckpt["config"], cfg, out_dir)
-        if ckpt["finished"]:
-            print(f"{out_dir} holds a finished run; nothing to do (resume=false overwrite=true starts afresh)")
-            return ckpt["summary"]
+    ckpt, finished = checkpoint_to_resume(cfg, out_dir)
+    if finished is not None:
+        return finished
 
     # TRY NOT TO MODIFY: seeding (member k's network is initialised from seed + k)
     random.seed(cfg.seed)
@@ -199,8 +196,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
             "queue": queue.state_dict() if queue is not None else None,
             "rho": potential.rho if potential is not None else None,
             "embedding_snapshot": snapshot, "embedding_refreshes": similarity.n_refreshes if similarity else 0,
-            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
-                    "env": [e.unwrapped.np_random.bit_generator.state for e in sub_envs]},
+            "rng": rng_state(sub_envs),
             "loop": {"ep_count": ep_count.copy(), "lengths": lengths, "returns": returns, "last_log": last_log,
                      "elapsed": elapsed_before + time.perf_counter() - t_start},
             "monitor": monitor.position(agent.t),
@@ -220,11 +216,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
         ep_count, lengths, returns, last_log = lp["ep_count"], lp["lengths"], lp["returns"], lp["last_log"]
         elapsed_before = lp["elapsed"]
         ep_start[:] = agent.t  # the in-flight episodes restart below
-        for e, st in zip(sub_envs, ckpt["rng"]["env"], strict=True):
-            e.unwrapped.np_random.bit_generator.state = st
-        torch.set_rng_state(ckpt["rng"]["torch"])
-        np.random.set_state(ckpt["rng"]["numpy"])
-        random.setstate(ckpt["rng"]["random"])
+        restore_rng(ckpt["rng"], sub_envs)
         print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), episode "
               f"{int(ep_count.min())} of every member (in-flight episodes restart from a fresh start state)")
 
