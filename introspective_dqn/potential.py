@@ -312,9 +312,28 @@ class QueuePotential:
         entries breaks the fast path's conditions (q < 0, or an action >= K)."""
         q = self.queue
         obs, act, valid, w = (t if rows is None else t.index_select(0, rows) for t in (q.obs, q.action, q.valid, q.q))
+        return self._fast_keys(obs, act, valid, w, K)
+
+    def _fast_keys(self, obs: Tensor, act: Tensor, valid: Tensor, w: Tensor, K: int) -> tuple[Tensor, Tensor]:
         match = (act[:, None, :] == torch.arange(K, device=act.device)[None, :, None]) & valid[:, None, :]
         bad = ((w < 0) | (act >= K)) & valid
         return self.similarity.prepare_log_keys(obs, torch.log(w.clamp(min=0.0)), match), bad
+
+    def _fast_after_merge(self, merge: tuple) -> bool:
+        """Permute the cached keys by the queue's last merge instead of rebuilding them: the
+        kept old entries' columns are copied, only the offered items' keys are computed."""
+        _, rows, keep, obs, act, w, mask = merge
+        fresh, bad = self._fast_keys(obs, act, mask, w, self._fast_K)
+        if bool(bad.any()):  # a negative q or a new action: the caller rebuilds or falls back
+            return False
+        old = self._fast if rows is None else self._fast.index_select(0, rows)
+        R, D, C = old.shape
+        new = torch.cat([old, fresh], dim=2).gather(2, keep[:, None, :].expand(R, D, C))
+        if rows is None:
+            self._fast.copy_(new)
+        else:
+            self._fast.index_copy_(0, rows, new)
+        return True
 
     def _prepared_fast(self) -> Tensor | None:
         """The fast path's keys for the current queue, or None where it does not apply."""
@@ -327,14 +346,19 @@ class QueuePotential:
         old, self._fast_key = self._fast_key, key
         with torch.no_grad():
             version, rows = getattr(q, "last_change", (None, None))
-            if (self._fast is not None and old is not None and rows is not None and version == key[0]
-                    and old[0] == key[0] - 1 and old[1:] == key[1:]):
-                if rows.numel() == 0:
+            merge = getattr(q, "last_merge", None)
+            if (self._fast is not None and old is not None and version == key[0]
+                    and old[0] == key[0] - 1 and old[1:] == key[1:]):  # one queue change since the cache
+                if merge is not None and merge[0] == key[0]:  # a FILTER merge: permute the cache
+                    if self._fast_after_merge(merge):
+                        return self._fast
+                elif rows is not None and rows.numel() == 0:  # nothing changed
                     return self._fast
-                fresh, bad = self._fast_rows(rows, self._fast_K)
-                if not bool(bad.any()):  # only these members changed, within the same actions
-                    self._fast.index_copy_(0, rows, fresh)
-                    return self._fast
+                elif rows is not None:  # only these members changed: re-prepare their rows
+                    fresh, bad = self._fast_rows(rows, self._fast_K)
+                    if not bool(bad.any()):
+                        self._fast.index_copy_(0, rows, fresh)
+                        return self._fast
             K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
             if bool((q.valid & (q.q < 0)).any()) or q.population * q.capacity > self.max_elements:
                 self._fast = None

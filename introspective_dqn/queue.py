@@ -90,6 +90,10 @@ class ExperienceQueue(nn.Module):
         self.version = 0
         #: (version, members changed by that version: an index tensor, or None for "any")
         self.last_change: tuple[int, Tensor | None] = (0, None)
+        #: ``(version, rows, keep, obs, action, q, mask)`` of the last merge: ``keep [R, C]`` indexes
+        #: ``cat([old entries of rows, offered items])``, so that caches of per-entry values can
+        #: be permuted instead of recomputed (None after anything else changed the queue)
+        self.last_merge: tuple | None = None
         P, C, d = population, capacity, obs_dim
         kw: dict[str, Any] = {"device": device}
         self.register_buffer("obs", torch.zeros(P, C, d, dtype=torch.float32, **kw))
@@ -237,18 +241,21 @@ class ExperienceQueue(nn.Module):
 
     def _insert_rows(self, rows, obs, action, q, mask, src, N) -> None:
         """Merge into the members ``rows`` (None: all), advance their stamps, record the change."""
+        keep = None
         if rows is None or rows.numel():
             stamp0 = self.next_stamp if rows is None else self.next_stamp.index_select(0, rows)
             new_stamp = stamp0[:, None] + torch.arange(N, device=self.device)
-            self._merge(rows, obs, action, q, mask, src, new_stamp)
+            keep = self._merge(rows, obs, action, q, mask, src, new_stamp)
         self.next_stamp.add_(N)  # every offered slot advances the stamp, masked or not
         self.version += 1
+        self.last_merge = None if keep is None else (self.version, rows, keep, obs, action, q, mask)
         # which members this version changed (None: possibly all), so that potentials can
         # re-prepare only those rows of their cached keys
         self.last_change = (self.version, rows)
 
-    def _merge(self, rows, obs, action, q, mask, src, new_stamp) -> None:
-        """Keep the top C of (stored ∪ offered) for the members ``rows`` (None: all)."""
+    def _merge(self, rows, obs, action, q, mask, src, new_stamp) -> Tensor:
+        """Keep the top C of (stored ∪ offered) for the members ``rows`` (None: all); returns
+        ``keep [R, C]``, the kept entries' indices into ``cat([stored, offered])``."""
         C = self.capacity
         pick = (lambda t: t) if rows is None else (lambda t: t.index_select(0, rows))
         cur_obs, cur_action, cur_q, cur_valid, cur_source, cur_stamp = (
@@ -297,6 +304,7 @@ class ExperienceQueue(nn.Module):
             self.size.copy_(self.valid.sum(dim=1))
         else:
             self.size.index_copy_(0, rows, out["valid"].sum(dim=1))
+        return keep
 
     # ------------------------------------------------------------------ misc
     @torch.no_grad()
@@ -317,6 +325,7 @@ class ExperienceQueue(nn.Module):
         self.size.masked_fill_(m, 0)
         self.version += 1
         self.last_change = (self.version, None)
+        self.last_merge = None
 
     def is_empty(self) -> Tensor:
         """``[P]`` bool: which members hold no entry."""
@@ -363,3 +372,4 @@ class ExperienceQueue(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         self.version += 1
         self.last_change = (self.version, None)
+        self.last_merge = None

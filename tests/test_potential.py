@@ -268,3 +268,25 @@ def test_phi_rows_equals_phi_of_those_members(mode):
     obs, act = torch.randn(5, 2, 3), torch.randint(0, 3, (5, 2))
     rows = torch.tensor([3, 0, 2])
     torch.testing.assert_close(pot.phi_rows(rows, obs[rows], act[rows]), pot.phi(obs, act)[rows])
+
+
+def test_cached_keys_follow_many_merges_exactly():
+    """The log-domain keys are permuted by each FILTER merge (only offered items are computed):
+    after inserts that evict, mask, tie and cover all or some members, Φ equals a fresh potential's."""
+    g = torch.Generator().manual_seed(9)
+    P, C, d = 3, 10, 3
+    queue = ExperienceQueue(C, d, population=P)
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    pot = QueuePotential(queue, sim, rho=0.3)
+    obs, act = torch.randn(P, 4, d, generator=g), torch.randint(0, 2, (P, 4), generator=g)
+    queue.insert(torch.randn(P, 6, d, generator=g), torch.randint(0, 2, (P, 6), generator=g), torch.rand(P, 6, generator=g))
+    for step in range(12):
+        pot.phi(obs, act)  # the cache is current before each insert
+        N = int(torch.randint(1, 8, (1,), generator=g))
+        mask = torch.rand(P, N, generator=g) < (1.0 if step % 3 == 0 else 0.6)  # all members, or some
+        qv = torch.randint(0, 4, (P, N), generator=g).float()  # ties, and zeros (log 0 = -inf)
+        queue.insert(torch.randn(P, N, d, generator=g), torch.randint(0, 2, (P, N), generator=g), qv, mask=mask)
+        assert queue.last_merge is not None and queue.last_merge[0] == queue.version
+        fresh = QueuePotential(queue, sim, rho=0.3)
+        torch.testing.assert_close(pot.phi(obs, act), fresh.phi(obs, act), rtol=0, atol=0)
+    assert (queue.size == C).all()  # evictions happened
