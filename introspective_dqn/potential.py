@@ -49,9 +49,9 @@ augmented vectors; the action match is K more rows (0 where entry i has action k
 no ``[P, B, C]`` gather, mask, exp or product, and fewer bytes read per query than the
 kernel's keys and penalty table.  It is mathematically identical to the kernel above
 (float32 rounding apart, ~1e-6 relative; the kernel's flush of ``g < 2e-35`` to 0 is
-not applied, a difference below ``2e-35 * q``).  Mixed-sign q (e.g. Mario's death
-penalty), ``"nearest"``, other similarities, or a ``[P, B, C]`` product over
-``max_elements`` use the kernel.
+not applied, a difference below ``2e-35 * q``); it is chunked over C like the kernel.
+Mixed-sign q (e.g. Mario's death penalty), ``"nearest"``, other similarities, or
+``log_domain=False`` (for ablations and tests) use the kernel.
 """
 
 from __future__ import annotations
@@ -243,6 +243,7 @@ class QueuePotential:
         rho: float | Tensor = 1.0,
         mode: Mode = "max_product",
         max_elements: int = DEFAULT_MAX_ELEMENTS,
+        log_domain: bool = True,
     ) -> None:
         if not isinstance(queue, ExperienceQueue):
             raise ValueError(
@@ -256,6 +257,7 @@ class QueuePotential:
         self.similarity = similarity
         self.mode: Mode = mode
         self.max_elements = int(max_elements)
+        self.log_domain = bool(log_domain)
         self.rho = rho
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
@@ -338,7 +340,7 @@ class QueuePotential:
     def _prepared_fast(self) -> Tensor | None:
         """The fast path's keys for the current queue, or None where it does not apply."""
         q = self.queue
-        if self.mode != "max_product" or not hasattr(self.similarity, "prepare_log_keys"):
+        if not self.log_domain or self.mode != "max_product" or not hasattr(self.similarity, "prepare_log_keys"):
             return None
         key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
         if key == self._fast_key:
@@ -360,7 +362,7 @@ class QueuePotential:
                         self._fast.index_copy_(0, rows, fresh)
                         return self._fast
             K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
-            if bool((q.valid & (q.q < 0)).any()) or q.population * q.capacity > self.max_elements:
+            if bool((q.valid & (q.q < 0)).any()):
                 self._fast = None
             else:
                 self._fast, self._fast_K = self._fast_rows(None, K)[0], K
@@ -370,7 +372,13 @@ class QueuePotential:
         K = self._fast_K
         a = action.clamp(min=0, max=K - 1)
         x1, half_sq = self.similarity.log_query(obs, a, K)
-        best = torch.bmm(x1, keys).amax(dim=-1)  # [P, B]: log max_{a_i = a} g_i q_i + |x_w|^2/2
+        P, B = a.shape
+        C = keys.shape[-1]
+        chunk = C if P * B * C <= self.max_elements else max(1, self.max_elements // max(1, P * B))
+        best = None
+        for start in range(0, C, chunk):  # one pass unless the [P, B, C] product exceeds max_elements
+            m = torch.bmm(x1, keys[..., start:start + chunk]).amax(dim=-1)  # log max g q + |x_w|^2/2
+            best = m if best is None else torch.maximum(best, m)
         out = best.add_(half_sq).exp_()
         return torch.where(a == action, out, 0.0)  # an action outside [0, K) (no entry has it): 0
 
@@ -379,7 +387,7 @@ class QueuePotential:
         """``Phi(obs [P,B,d], action [P,B]) -> [P,B]`` (float32)."""
         _check_query("QueuePotential.phi", obs, action, self.queue.population, self.queue.obs_dim)
         fast = self._prepared_fast()
-        if fast is not None and fast.shape[0] * action.shape[1] * fast.shape[-1] <= self.max_elements:
+        if fast is not None:
             return _apply_rho(self._phi_fast(fast, obs, action), self._rho)
         keys, penalty = self._prepared()
         out = masked_max_potential(
@@ -396,7 +404,7 @@ class QueuePotential:
         _check_query("QueuePotential.phi_rows", obs, action, None, self.queue.obs_dim)
         rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
         fast = self._prepared_fast()
-        if fast is not None and rows.numel() * action.shape[1] * fast.shape[-1] <= self.max_elements:
+        if fast is not None:
             return _apply_rho(self._phi_fast(fast.index_select(0, rows), obs, action), rho)
         keys, penalty = self._prepared()
         keys = tuple(k.index_select(0, rows) for k in keys)
@@ -571,14 +579,14 @@ class EmbeddingQueuePotential(QueuePotential):
     def _prepared_fast(self) -> Tensor | None:
         """The log-domain keys (module docstring) over the cached entry embeddings."""
         q, sim = self.queue, self.similarity
-        if self.mode != "max_product":
+        if not self.log_domain or self.mode != "max_product":
             return None
         key = (q.version, sim.version, q.obs.device)
         if key == self._fast_key:
             return self._fast
         self._fast_key = key
         with torch.no_grad():
-            if bool((q.valid & (q.q < 0)).any()) or q.population * q.capacity > self.max_elements:
+            if bool((q.valid & (q.q < 0)).any()):
                 self._fast = None
                 return None
             h = self.embeddings()

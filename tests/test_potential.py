@@ -238,8 +238,8 @@ def test_fast_path_matches_bruteforce(cov):
             want[p, b] = rho[p] * max(prods) if prods else 0.0
     np.testing.assert_allclose(got.numpy(), want, rtol=1e-4, atol=1e-6)
     assert (got[2] == 0).all() and (got[(action < 0) | (action >= 3)] == 0).all()
-    # the general kernel (forced by a tiny max_elements budget) agrees
-    slow = QueuePotential(queue, sim, rho=torch.tensor(rho), max_elements=7)
+    # the masked kernel (log_domain=False) agrees
+    slow = QueuePotential(queue, sim, rho=torch.tensor(rho), log_domain=False)
     np.testing.assert_allclose(slow.phi(obs, action).numpy(), got.numpy(), rtol=1e-5, atol=1e-6)
     assert slow._fast is None
 
@@ -290,3 +290,13 @@ def test_cached_keys_follow_many_merges_exactly():
         fresh = QueuePotential(queue, sim, rho=0.3)
         torch.testing.assert_close(pot.phi(obs, act), fresh.phi(obs, act), rtol=0, atol=0)
     assert (queue.size == C).all()  # evictions happened
+
+
+@pytest.mark.parametrize("max_elements", [7, 1 << 20])
+def test_fast_path_chunked_over_capacity_agrees(max_elements):
+    queue = nonnegative_queue(P=3, C=40, n=(40, 17, 0))
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    obs, act = torch.randn(3, 5, 3), torch.randint(0, 3, (3, 5))
+    got = QueuePotential(queue, sim, rho=0.7, max_elements=max_elements).phi(obs, act)  # 7: chunks of 1 entry
+    want = QueuePotential(queue, sim, rho=0.7, log_domain=False).phi(obs, act)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)

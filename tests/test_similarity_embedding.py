@@ -96,7 +96,7 @@ def test_gaussian_similarity_unchanged_by_version_key():
 
 def test_embedding_log_domain_path_matches_the_masked_kernel():
     trunk, snap, sim, q, pot = setup()
-    slow = EmbeddingQueuePotential(q, sim, rho=1.0, max_elements=7)  # budget too small: the masked kernel
+    slow = EmbeddingQueuePotential(q, sim, rho=1.0, log_domain=False)  # the masked kernel
     obs, act = torch.randn(1, 5, 4), torch.randint(0, 3, (1, 5))  # action 2: no entry has it
     got = pot.phi(obs, act)
     assert pot._fast is not None and slow._prepared_fast() is None
