@@ -25,6 +25,19 @@ class ConfigError(ValueError):
     """A bad configuration value; its message names the key."""
 
 
+class UserError(RuntimeError):
+    """Bad input found at run time (a file, a directory); reported in one line.
+
+    Defined here, not in ``introspective_dqn.train``: under ``python -m introspective_dqn.train``
+    that module runs as ``__main__`` and the learners import a second copy of it, whose
+    classes the CLI's ``except`` would not match.
+    """
+
+
+class NonFiniteError(UserError):
+    """A member's TD error (hence Q, the weights, Φ or the reward) became NaN or infinite."""
+
+
 def _check(cond: bool, msg: str) -> None:
     if not cond:
         raise ConfigError(msg)

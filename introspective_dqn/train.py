@@ -34,7 +34,14 @@ from introspective_dqn.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from introspective_dqn.config import Config, ConfigError, register_configs, to_object
+from introspective_dqn.config import (
+    Config,
+    ConfigError,
+    NonFiniteError,
+    UserError,
+    register_configs,
+    to_object,
+)
 from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
@@ -50,10 +57,6 @@ from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
 from introspective_dqn.similarity import EmbeddingSimilarity, GaussianSimilarity
 
 register_configs()
-
-
-class UserError(RuntimeError):
-    """Bad input found at run time (a file, a directory); reported in one line."""
 
 
 class GracefulExit:
@@ -415,10 +418,6 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
         print(f"checkpoint written to {path}; run the same command to resume")
     monitor.close()
     return summary
-
-
-class NonFiniteError(UserError):
-    """A member's TD error (hence Q, the weights, Φ or the reward) became NaN or infinite."""
 
 
 def check_finite(abs_td: torch.Tensor, seeds: list[int], t: int, out_dir: str) -> None:

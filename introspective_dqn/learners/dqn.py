@@ -43,6 +43,7 @@ resume is complete but not bit-exact (docs/deviations.md).
 from __future__ import annotations
 
 import copy
+import math
 import random
 import time
 from dataclasses import asdict
@@ -90,6 +91,7 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
     from introspective_dqn.train import (
         GracefulExit,
         _flat_hparams,
+        check_finite,
         checkpoint_to_resume,
         log_queue,
         make_shaping,
@@ -292,6 +294,8 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
                 updater.step()
                 n_updates += 1
                 last_loss = float(out["loss"].detach())
+                if not math.isfinite(last_loss):  # never train on, checkpoint or log a diverged net
+                    check_finite(torch.tensor([last_loss]), [cfg.seed], collected, out_dir)
                 # ALGO LOGIC: embedding refresh at a target sync (or every refresh_every updates)
                 if similarity is not None and (n_updates % refresh_every == 0 if refresh_every else synced):
                     snapshot_net.load_state_dict(qnet[0].module.state_dict())

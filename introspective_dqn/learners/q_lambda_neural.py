@@ -29,6 +29,7 @@ complete but not bit-exact (docs/deviations.md).
 from __future__ import annotations
 
 import copy
+import math
 import random
 import time
 from dataclasses import asdict
@@ -131,6 +132,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
     from introspective_dqn.train import (
         GracefulExit,
         _flat_hparams,
+        check_finite,
         checkpoint_to_resume,
         log_queue,
         make_shaping,
@@ -255,7 +257,10 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
             if recorder is not None:
                 recorder.record(obs, action, reward)
             delta = agent.update(obs, action, reward, q_next.amax(-1), term, exploratory | done, shaping)
-            abs_td += float(delta.abs().sum())
+            step_td = float(delta.abs().sum())
+            if not math.isfinite(step_td):  # Q, θ, Φ or r diverged: stop, naming the member
+                check_finite(delta.abs(), seeds, agent.t, out_dir)
+            abs_td += step_td
             ep_return += reward
             ep_shaped += reward + (shaping if shaping is not None else 0.0)
             t = agent.t

@@ -156,3 +156,21 @@ def test_dqn_interrupted_run_resumes_to_completion(tmp_path, cfg_factory, monkey
     assert bool((ids[1:] >= ids[:-1]).all()), "trajectory ids restart after the resume"
     # a finished run is not run again
     assert train_dqn(cfg_factory(*RESUME, "train.frames=1500"), str(tmp_path)) == final["summary"]
+
+
+@pytest.mark.parametrize("args,message", [
+    (["agent=dqn", "qfunction=mlp", "agent.lr=1e30", "agent.max_grad_norm=null", "train.frames=2000",
+      "agent.learning_starts=300"], "non-finite TD error"),
+    (["agent=q_lambda", "qfunction=mlp", "qfunction.alpha=1e12", "population=2", "train.episodes=30"],
+     "non-finite TD error"),
+    (["agent=dqn", "qfunction=mlp", "shaping=introspective", "demos=/nonexistent/demos.npz", "train.frames=500"],
+     "does not exist"),
+])
+def test_neural_paths_stop_with_one_line(tmp_path, args, message):
+    """The guards and input errors of the TorchRL learners reach the CLI as one line and exit 2 (they are
+    raised from a second import of introspective_dqn.train, so the error classes must be shared)."""
+    res = subprocess.run([sys.executable, "-m", "introspective_dqn.train", *args, "logging.progress=false",
+                          f"hydra.run.dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2, res.stderr[-1500:]
+    assert message in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "checkpoint.pt").exists()  # a diverged run is never checkpointed
