@@ -67,3 +67,25 @@ def restore_rng(state: dict[str, Any], gym_envs: Sequence = (), process: bool = 
         torch.set_rng_state(state["torch"])
         np.random.set_state(state["numpy"])
         random.setstate(state["random"])
+
+
+def shaping_state(queue, potential, similarity=None, snapshot=None) -> dict[str, Any]:
+    """The shaping side of a checkpoint: the queue, ρ (schedules change it), and for embedding
+    similarity the trunk snapshot and its refresh count (``snapshot`` is its saved form)."""
+    return {"queue": queue.state_dict() if queue is not None else None,
+            "rho": potential.rho if potential is not None else None,
+            "embedding_snapshot": snapshot,
+            "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0}
+
+
+def restore_shaping(state: dict[str, Any], queue, potential, similarity=None, load_snapshot=None) -> None:
+    """Undo :func:`shaping_state`; ``load_snapshot(saved)`` puts the trunk snapshot back, after
+    which the similarity is refreshed (its cached entry embeddings are recomputed)."""
+    if queue is not None:
+        queue.load_state_dict(state["queue"])
+    if potential is not None:
+        potential.rho = state["rho"]
+    if load_snapshot is not None and state["embedding_snapshot"] is not None:
+        load_snapshot(state["embedding_snapshot"])
+        similarity.refresh()
+        similarity.n_refreshes = state["embedding_refreshes"]

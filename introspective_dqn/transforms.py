@@ -103,14 +103,20 @@ class IntrospectiveShaping(Transform):
             a = a.reshape(batch.numel(), -1).argmax(-1)
         return a.reshape(batch.numel()).long()
 
-    def _bootstrap_action(self, obs: Tensor) -> Tensor:
-        """â in s' ``[P, d] -> [P]``: greedy w.r.t. ``q_fn``, else argmax_a Φ(s', a)."""
+    def _bootstrap_actions(self, obs: Tensor) -> Tensor:
+        """â ``[P, T]`` in ``obs [P, T, d]``: greedy w.r.t. ``q_fn``, else argmax_a Φ(s', a)."""
         if self.q_fn is not None:
             with torch.no_grad():
                 return self.q_fn(obs).argmax(-1)
-        P, A = obs.shape[0], self.n_actions
-        acts = torch.arange(A, device=obs.device).expand(P, A)
-        return self.potential.phi(obs[:, None, :].expand(P, A, obs.shape[-1]), acts).argmax(-1)
+        P, T, d = obs.shape
+        A = self.n_actions
+        acts = torch.arange(A, device=obs.device).repeat(P, T)
+        phis = self.potential.phi(obs.repeat_interleave(A, dim=1), acts)
+        return phis.view(P, T, A).argmax(-1)
+
+    def _bootstrap_action(self, obs: Tensor) -> Tensor:
+        """â ``[P]`` in ``obs [P, d]``."""
+        return self._bootstrap_actions(obs[:, None, :])[:, 0]
 
     def _phi(self, obs: Tensor, action: Tensor) -> Tensor:
         return self.potential.phi(obs[:, None, :], action[:, None])[:, 0]
@@ -194,17 +200,6 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
     ``recorder.reset()``) when a new collector starts, and the collector must not reset
     mid-episode (``reset_at_each_iter=False``, the default).
     """
-
-    def _bootstrap_actions(self, obs: Tensor) -> Tensor:
-        """â ``[P, T]`` in ``obs [P, T, d]``: greedy w.r.t. ``q_fn``, else argmax_a Φ(s', a)."""
-        if self.q_fn is not None:
-            with torch.no_grad():
-                return self.q_fn(obs).argmax(-1)
-        P, T, d = obs.shape
-        A = self.n_actions
-        acts = torch.arange(A, device=obs.device).repeat(P, T)
-        phis = self.potential.phi(obs.repeat_interleave(A, dim=1), acts)
-        return phis.view(P, T, A).argmax(-1)
 
     @torch.no_grad()
     def forward(self, td: TensorDictBase) -> TensorDictBase:

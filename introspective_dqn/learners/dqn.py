@@ -87,7 +87,13 @@ def make_q_network(cfg: Config, obs_dim: int, n_actions: int) -> TensorDictSeque
 
 
 def train_dqn(cfg: Config, out_dir: str) -> dict:
-    from introspective_dqn.checkpoint import restore_rng, rng_state, save_checkpoint
+    from introspective_dqn.checkpoint import (
+        restore_rng,
+        restore_shaping,
+        rng_state,
+        save_checkpoint,
+        shaping_state,
+    )
     from introspective_dqn.train import (
         GracefulExit,
         _flat_hparams,
@@ -182,10 +188,8 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
             "loss_module": loss_module.state_dict(), "optim": optim.state_dict(),
             "exploration": exploration.state_dict(), "replay_buffer": rb.state_dict(),
             "updater_counter": getattr(updater, "counter", None),
-            "queue": queue.state_dict() if queue is not None else None,
-            "rho": potential.rho if potential is not None else None,
-            "embedding_snapshot": snapshot_net.state_dict() if snapshot_net is not None else None,
-            "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0,
+            **shaping_state(queue, potential, similarity,
+                            snapshot_net.state_dict() if snapshot_net is not None else None),
             "rng": rng_state(sub_envs),
             "loop": {"lengths": lengths, "returns": returns, "ep_count": ep_count, "steps_seen": steps_seen,
                      "collected": collected, "n_updates": n_updates, "t_sampling": t_sampling,
@@ -201,14 +205,8 @@ def train_dqn(cfg: Config, out_dir: str) -> dict:
         rb.load_state_dict(ckpt["replay_buffer"])
         if hard:
             updater.counter = ckpt["updater_counter"]
-        if queue is not None:
-            queue.load_state_dict(ckpt["queue"])
-        if potential is not None:
-            potential.rho = ckpt["rho"]
-        if snapshot_net is not None:
-            snapshot_net.load_state_dict(ckpt["embedding_snapshot"])
-            similarity.refresh()
-            similarity.n_refreshes = ckpt["embedding_refreshes"]
+        restore_shaping(ckpt, queue, potential, similarity,
+                        snapshot_net.load_state_dict if snapshot_net is not None else None)
         lp = ckpt["loop"]
         lengths, returns, ep_count, steps_seen = lp["lengths"], lp["returns"], lp["ep_count"], lp["steps_seen"]
         collected, n_updates, last_log = lp["collected"], lp["n_updates"], lp["last_log"]

@@ -124,7 +124,13 @@ class NeuralWatkinsQLambda:
 
 
 def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
-    from introspective_dqn.checkpoint import restore_rng, rng_state, save_checkpoint
+    from introspective_dqn.checkpoint import (
+        restore_rng,
+        restore_shaping,
+        rng_state,
+        save_checkpoint,
+        shaping_state,
+    )
     from introspective_dqn.envs.torchrl_env import make_torchrl_env
     from introspective_dqn.monitor import RunMonitor
     from introspective_dqn.shaping import shaping_reward
@@ -195,9 +201,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
         return {
             "version": 1, "finished": finished, "summary": summary, "config": asdict(cfg),
             "agent": agent.state_dict(),
-            "queue": queue.state_dict() if queue is not None else None,
-            "rho": potential.rho if potential is not None else None,
-            "embedding_snapshot": snapshot, "embedding_refreshes": similarity.n_refreshes if similarity else 0,
+            **shaping_state(queue, potential, similarity, snapshot),
             "rng": rng_state(sub_envs),
             "loop": {"ep_count": ep_count.copy(), "lengths": lengths, "returns": returns, "last_log": last_log,
                      "elapsed": elapsed_before + time.perf_counter() - t_start},
@@ -206,14 +210,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str) -> dict:
 
     if ckpt is not None:
         agent.load_state_dict(ckpt["agent"])
-        if queue is not None:
-            queue.load_state_dict(ckpt["queue"])
-        if potential is not None:
-            potential.rho = ckpt["rho"]
-        if snapshot is not None:
-            snapshot.update(ckpt["embedding_snapshot"])
-            similarity.refresh()
-            similarity.n_refreshes = ckpt["embedding_refreshes"]
+        restore_shaping(ckpt, queue, potential, similarity, snapshot.update if snapshot is not None else None)
         lp = ckpt["loop"]
         ep_count, lengths, returns, last_log = lp["ep_count"], lp["lengths"], lp["returns"], lp["last_log"]
         elapsed_before = lp["elapsed"]
