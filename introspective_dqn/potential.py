@@ -231,6 +231,11 @@ class QueuePotential:
             It is a plain attribute and may be changed at any time (schedules).
         mode: ``"max_product"`` (eq. 4 as printed) or ``"nearest"`` (§3.2 text).
         max_elements: chunking budget, see the module docstring.
+        log_domain: allow the log-domain fast path (module docstring); False forces the kernel.
+        n_actions: the env's number of actions, if known.  The fast path then sizes its
+            action rows once and trusts every query action to lie in ``[0, n_actions)``
+            (the learners' actions always do), which saves two ops per query; without it,
+            any integer action is accepted (one no entry has gives 0).
 
     This is a plain object, not an ``nn.Module``: it owns no state (the queue
     holds it), so it never duplicates the queue in a checkpoint.
@@ -244,6 +249,7 @@ class QueuePotential:
         mode: Mode = "max_product",
         max_elements: int = DEFAULT_MAX_ELEMENTS,
         log_domain: bool = True,
+        n_actions: int | None = None,
     ) -> None:
         if not isinstance(queue, ExperienceQueue):
             raise ValueError(
@@ -258,6 +264,9 @@ class QueuePotential:
         self.mode: Mode = mode
         self.max_elements = int(max_elements)
         self.log_domain = bool(log_domain)
+        if n_actions is not None and (isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1):
+            raise ValueError(f"QueuePotential: n_actions must be a positive int or None, got {n_actions!r}")
+        self.n_actions = n_actions
         self.rho = rho
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
@@ -274,6 +283,13 @@ class QueuePotential:
     @rho.setter
     def rho(self, value: float | Tensor) -> None:
         self._rho = _check_rho("QueuePotential", value, self.queue.population)
+        self._rho_col = self._rho.to(torch.float32)[:, None] if isinstance(self._rho, Tensor) else None
+
+    def _times_rho(self, phi: Tensor) -> Tensor:
+        col = self._rho_col
+        if col is None or col.device != phi.device:
+            return _apply_rho(phi, self._rho)
+        return phi * col
 
     def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
         q = self.queue
@@ -309,69 +325,66 @@ class QueuePotential:
         return True
 
     # ------------------------------------------------------- log-domain fast path
-    def _fast_rows(self, rows: Tensor | None, K: int) -> tuple[Tensor, Tensor]:
-        """The fast keys of the members ``rows`` (None: all), and whether any of their valid
-        entries breaks the fast path's conditions (q < 0, or an action >= K)."""
+    def _key_rows(self, obs: Tensor, log_w: Tensor, action: Tensor, K: int, at: tuple | None) -> Tensor:
+        """Fast-path key rows ``[..., D]`` of entries: the whole ``[P, C, d]`` queue (``at``
+        None), or the ``[S, d]`` entries stored at ``at = (member [S], slot [S])``."""
+        return self.similarity.log_key_rows(obs, log_w, action, K)
+
+    def _fast_applies(self) -> bool:
+        return self.log_domain and self.mode == "max_product" and hasattr(self.similarity, "log_key_rows")
+
+    def _fast_cache_key(self) -> tuple:
         q = self.queue
-        obs, act, valid, w = (t if rows is None else t.index_select(0, rows) for t in (q.obs, q.action, q.valid, q.q))
-        return self._fast_keys(obs, act, valid, w, K)
+        return (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
 
-    def _fast_keys(self, obs: Tensor, act: Tensor, valid: Tensor, w: Tensor, K: int) -> tuple[Tensor, Tensor]:
-        match = (act[:, None, :] == torch.arange(K, device=act.device)[None, :, None]) & valid[:, None, :]
-        bad = ((w < 0) | (act >= K)) & valid
-        return self.similarity.prepare_log_keys(obs, torch.log(w.clamp(min=0.0)), match), bad
+    def _rebuild_fast(self) -> None:
+        """All the fast keys ``[P, D, C]`` (None where the fast path does not apply: a q < 0)."""
+        q = self.queue
+        if bool((q.valid & (q.q < 0)).any()):
+            self._fast = None
+            return
+        K = max(self.n_actions or 1, int(torch.where(q.valid, q.action, -1).max()) + 1)
+        log_w = torch.log(q.q.clamp(min=0.0)).masked_fill_(~q.valid, float("-inf"))
+        rows = self._key_rows(q.obs, log_w, q.action.clamp(0, K - 1), K, None)
+        self._fast, self._fast_K = rows.transpose(1, 2).contiguous(), K
 
-    def _fast_after_merge(self, merge: tuple) -> bool:
-        """Permute the cached keys by the queue's last merge instead of rebuilding them: the
-        kept old entries' columns are copied, only the offered items' keys are computed."""
-        _, rows, keep, obs, act, w, mask = merge
-        fresh, bad = self._fast_keys(obs, act, mask, w, self._fast_K)
-        if bool(bad.any()):  # a negative q or a new action: the caller rebuilds or falls back
+    def _fast_write(self, merge: tuple) -> bool:
+        """Update the cached keys at the slots the queue's last merge wrote (every other slot
+        is unchanged); False where the new entries break the fast path (q < 0, a new action)."""
+        _, member, slot, obs, act, w = merge
+        if member.numel() == 0:
+            return True
+        bad = (w < 0) if self.n_actions == self._fast_K else (w < 0) | (act >= self._fast_K)
+        if bool(bad.any()):
             return False
-        old = self._fast if rows is None else self._fast.index_select(0, rows)
-        R, D, C = old.shape
-        new = torch.cat([old, fresh], dim=2).gather(2, keep[:, None, :].expand(R, D, C))
-        if rows is None:
-            self._fast.copy_(new)
-        else:
-            self._fast.index_copy_(0, rows, new)
+        self._fast[member, :, slot] = self._key_rows(obs, torch.log(w), act, self._fast_K, (member, slot))
         return True
 
     def _prepared_fast(self) -> Tensor | None:
         """The fast path's keys for the current queue, or None where it does not apply."""
-        q = self.queue
-        if not self.log_domain or self.mode != "max_product" or not hasattr(self.similarity, "prepare_log_keys"):
+        if not self._fast_applies():
             return None
-        key = (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
+        key = self._fast_cache_key()
         if key == self._fast_key:
             return self._fast
+        q = self.queue
         old, self._fast_key = self._fast_key, key
         with torch.no_grad():
-            version, rows = getattr(q, "last_change", (None, None))
-            merge = getattr(q, "last_merge", None)
-            if (self._fast is not None and old is not None and version == key[0]
-                    and old[0] == key[0] - 1 and old[1:] == key[1:]):  # one queue change since the cache
-                if merge is not None and merge[0] == key[0]:  # a FILTER merge: permute the cache
-                    if self._fast_after_merge(merge):
-                        return self._fast
-                elif rows is not None and rows.numel() == 0:  # nothing changed
+            if self._fast is not None and old is not None and old[0] == key[0] - 1 and old[1:] == key[1:]:
+                merge = q.last_merge  # one queue change since the cache: a merge, or nothing
+                if merge is not None and merge[0] == key[0] and self._fast_write(merge):
                     return self._fast
-                elif rows is not None:  # only these members changed: re-prepare their rows
-                    fresh, bad = self._fast_rows(rows, self._fast_K)
-                    if not bool(bad.any()):
-                        self._fast.index_copy_(0, rows, fresh)
-                        return self._fast
-            K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
-            if bool((q.valid & (q.q < 0)).any()):
-                self._fast = None
-            else:
-                self._fast, self._fast_K = self._fast_rows(None, K)[0], K
+                version, rows = q.last_change
+                if merge is None and version == key[0] and rows is not None and rows.numel() == 0:
+                    return self._fast
+            self._rebuild_fast()
         return self._fast
 
     def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor) -> Tensor:
         K = self._fast_K
-        a = action.clamp(min=0, max=K - 1)
-        x1, half_sq = self.similarity.log_query(obs, a, K)
+        trusted = self.n_actions == K  # every query action lies in [0, K) (the n_actions contract)
+        a = action if trusted else action.clamp(min=0, max=K - 1)
+        x1, sq = self.similarity.log_query(obs, a, K)
         P, B = a.shape
         C = keys.shape[-1]
         chunk = C if P * B * C <= self.max_elements else max(1, self.max_elements // max(1, P * B))
@@ -379,8 +392,8 @@ class QueuePotential:
         for start in range(0, C, chunk):  # one pass unless the [P, B, C] product exceeds max_elements
             m = torch.bmm(x1, keys[..., start:start + chunk]).amax(dim=-1)  # log max g q + |x_w|^2/2
             best = m if best is None else torch.maximum(best, m)
-        out = best.add_(half_sq).exp_()
-        return torch.where(a == action, out, 0.0)  # an action outside [0, K) (no entry has it): 0
+        out = best.sub_(sq, alpha=0.5).exp_()
+        return out if trusted else torch.where(a == action, out, 0.0)  # outside [0, K) (no entry has it): 0
 
     @torch.no_grad()
     def phi(self, obs: Tensor, action: Tensor) -> Tensor:
@@ -388,7 +401,7 @@ class QueuePotential:
         _check_query("QueuePotential.phi", obs, action, self.queue.population, self.queue.obs_dim)
         fast = self._prepared_fast()
         if fast is not None:
-            return _apply_rho(self._phi_fast(fast, obs, action), self._rho)
+            return self._times_rho(self._phi_fast(fast, obs, action))
         keys, penalty = self._prepared()
         out = masked_max_potential(
             self.similarity, obs, keys, penalty, self.queue.q, action, self.mode, self.max_elements
@@ -402,10 +415,14 @@ class QueuePotential:
         Equal to ``phi(...)[rows]`` for those members' queries, at the cost of R members
         instead of P (the Q(λ) loop's first Φ of the episodes that just started)."""
         _check_query("QueuePotential.phi_rows", obs, action, None, self.queue.obs_dim)
-        rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
         fast = self._prepared_fast()
         if fast is not None:
-            return _apply_rho(self._phi_fast(fast.index_select(0, rows), obs, action), rho)
+            out = self._phi_fast(fast.index_select(0, rows), obs, action)
+            col = self._rho_col
+            if col is not None and col.device == out.device:
+                return out * col.index_select(0, rows)
+            return _apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho)
+        rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
         keys, penalty = self._prepared()
         keys = tuple(k.index_select(0, rows) for k in keys)
         penalty = penalty.index_select(0, rows) if penalty.shape[0] > 1 else penalty
@@ -511,9 +528,11 @@ class EmbeddingQueuePotential(QueuePotential):
     The queue keeps raw observations.  The embeddings ``h(s_i)`` of its entries
     are cached and recomputed in full only when the similarity is refreshed
     (``similarity.version`` changes, e.g. at a target-network sync); when the
-    queue changes between refreshes, only the *new* entries (matched by their
-    insertion stamps) are embedded, with the same snapshot.  ``n_full_embeds``
-    and ``n_new_embeds`` count the work for monitoring.
+    queue changes between refreshes, only the *new* entries are embedded, with the
+    same snapshot: after one merge, the slots it wrote (``queue.last_merge``), in one
+    padded ``[P, n, d]`` call; after several, the entries whose insertion stamps the
+    cache does not hold.  The log-domain keys are likewise rewritten at the written
+    slots only.  ``n_full_embeds`` and ``n_new_embeds`` count the work for monitoring.
     """
 
     def __init__(self, queue: ExperienceQueue, similarity: EmbeddingSimilarity, **kw) -> None:
@@ -532,14 +551,41 @@ class EmbeddingQueuePotential(QueuePotential):
         """The cached ``[P, C, H]`` entry embeddings (after bringing the cache up to date)."""
         q, sim = self.queue, self.similarity
         key = (q.version, sim.version, q.obs.device)
-        if key != self._h_key or self._h is None:
-            with torch.no_grad():
+        if key == self._h_key and self._h is not None:
+            return self._h
+        with torch.no_grad():
+            merge, old = q.last_merge, self._h_key
+            if (self._h is not None and old is not None and old[1:] == key[1:] and old[0] == key[0] - 1
+                    and merge is not None and merge[0] == key[0]):
+                self._embed_written(merge)  # one merge since the cache: embed its new entries only
+            else:
                 h = self._embed_entries()
                 sim.update_bandwidth(h, q.valid)
                 self._h, self._h_stamp, self._h_valid = h, q.stamp.clone(), q.valid.clone()
                 self._h_version = sim.version
-            self._h_key = key
+        self._h_key = key
         return self._h
+
+    def _embed_written(self, merge: tuple) -> None:
+        """``h[member, slot] = h(obs)`` for the S entries a merge wrote, embedded by their own
+        members' snapshots in one padded ``[P, n, d]`` call (n: the most writes of one member)."""
+        _, member, slot, obs, _, _ = merge
+        S = member.numel()
+        if S == 0:
+            return
+        assert self._h is not None and self._h_stamp is not None and self._h_valid is not None
+        P = self.queue.population
+        counts = torch.bincount(member, minlength=P)
+        n = int(counts.max())
+        # writes come grouped by member (rows ascending), so a write's place within its member
+        # is its index minus the writes of the members before
+        pos = torch.arange(S, device=member.device) - (counts.cumsum(0) - counts).index_select(0, member)
+        padded = obs.new_zeros(P, n, obs.shape[-1])
+        padded[member, pos] = obs
+        self._h[member, slot] = self.similarity.embed(padded)[member, pos]
+        self._h_stamp[member, slot] = self.queue.stamp[member, slot]
+        self._h_valid[member, slot] = True
+        self.n_new_embeds += S
 
     @torch.no_grad()
     def _embed_entries(self) -> Tensor:
@@ -576,22 +622,16 @@ class EmbeddingQueuePotential(QueuePotential):
             self._cache_key = key
         return self._keys, self._penalty
 
-    def _prepared_fast(self) -> Tensor | None:
-        """The log-domain keys (module docstring) over the cached entry embeddings."""
-        q, sim = self.queue, self.similarity
-        if not self.log_domain or self.mode != "max_product":
-            return None
-        key = (q.version, sim.version, q.obs.device)
-        if key == self._fast_key:
-            return self._fast
-        self._fast_key = key
-        with torch.no_grad():
-            if bool((q.valid & (q.q < 0)).any()):
-                self._fast = None
-                return None
-            h = self.embeddings()
-            K = max(1, int(torch.where(q.valid, q.action, -1).max()) + 1)
-            match = (q.action[:, None, :] == torch.arange(K, device=q.action.device)[None, :, None]) & q.valid[:, None, :]
-            self._fast = sim.prepare_log_keys_embedded(h, torch.log(q.q.clamp(min=0.0)), match)
-            self._fast_K = K
-        return self._fast
+    # the log-domain fast path of the base class, over the cached entry embeddings
+    def _fast_applies(self) -> bool:
+        return self.log_domain and self.mode == "max_product"
+
+    def _fast_cache_key(self) -> tuple:
+        q = self.queue
+        return (q.version, self.similarity.version, q.obs.device)
+
+    def _key_rows(self, obs: Tensor, log_w: Tensor, action: Tensor, K: int, at: tuple | None) -> Tensor:
+        h = self.embeddings()
+        if at is None:
+            return self.similarity.log_key_rows_embedded(h, log_w, action, K)
+        return self.similarity.log_key_rows_embedded(h[at], log_w, action, K, member=at[0])

@@ -15,15 +15,31 @@ earlier-offered item first" (an item equal to the minimum is rejected, so an
 already-kept entry beats a later equal one; when a minimum has to go and several
 entries share it, the most recently offered of them is the one that goes).
 :meth:`ExperienceQueue.insert` computes exactly that top-``C`` set in one
-vectorised merge: the existing entries and the N new items are concatenated,
-ordered by insertion stamp, and then stably sorted by q (descending); the first
-``C`` rows are kept.  There is no Python loop over items, entries or members.
+vectorised step, with no Python loop over items, entries or members:
+
+* every entry has an exact int64 *rank key* encoding that total order: the
+  order-preserving integer image of its float32 q in the high 32 bits and
+  ``2^32 - 1 - stamp`` in the low 32 (invalid slots: the int64 minimum);
+* the N lowest keys of ``stored ∪ offered`` (one ``topk``) are the items that
+  do not survive: the stored ones among them are *evicted*, the offered ones
+  *rejected*;
+* each kept offered item is written into one evicted slot; every other slot is
+  left untouched.
+
+So a merge reads the C stored keys once and writes only the new entries
+(O(N) writes, no re-sort of the queue); caches of per-entry values (the
+potentials' keys, the embedding cache) are updated at the written slots only,
+from :attr:`ExperienceQueue.last_merge`.  The tie order among stored entries is
+exact for stamps below 2^32 (4·10^9 offered items per member); beyond that, only
+*which* of several equal-q minima goes becomes arbitrary, never the kept q values.
 
 Every entry carries an insertion stamp (a per-member counter of offered items,
 stored in the state dict so a re-loaded queue keeps the same tie-break order)
 and a ``source`` tag (0 = the agent's own experience, 1 = a demonstration,
-paper §3.3).  The storage order of entries is an implementation detail (it is
-currently "best first"); callers must not rely on it.
+paper §3.3).  The storage order of entries is unspecified (a slot keeps its
+entry until that entry is evicted); callers must not rely on it.  The buffers
+are for reading: change a queue only through :meth:`insert`, :meth:`clear` and
+:meth:`load_state_dict`, which keep the rank keys in step.
 
 ``version`` is a Python counter bumped by every mutation (insert, clear, load);
 potentials use it to cache pre-processed (e.g. whitened) queue entries.
@@ -36,12 +52,30 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ExperienceQueue", "SOURCE_AGENT", "SOURCE_DEMO"]
+__all__ = ["ExperienceQueue", "SOURCE_AGENT", "SOURCE_DEMO", "rank_key"]
 
 #: ``source`` tag of the agent's own experience.
 SOURCE_AGENT = 0
 #: ``source`` tag of an external demonstration (paper §3.3).
 SOURCE_DEMO = 1
+
+_INVALID_RANK = -(2**63)
+_LOW32 = 2**32 - 1
+
+
+def rank_key(q: Tensor, stamp: Tensor, valid: Tensor) -> Tensor:
+    """Exact int64 key of FILTER's total order: higher q first, then the older stamp.
+
+    ``q`` float32, ``stamp`` int64 (>= 0), ``valid`` bool, all the same shape.  The high
+    32 bits hold the order-preserving integer image of q (IEEE-754 bits, with the
+    magnitude bits of negative numbers flipped; ``q + 0.0`` makes -0.0 equal to +0.0),
+    the low 32 bits ``2^32 - 1 - stamp`` (0 from stamp 2^32 on), so a larger key means
+    "kept first".  Invalid slots get the int64 minimum.
+    """
+    bits = (q + 0.0).view(torch.int32)
+    ordered = bits ^ ((bits >> 31) & 0x7FFFFFFF)
+    key = (ordered.long() << 32) | (_LOW32 - stamp).clamp_(min=0)
+    return key.masked_fill_(~valid, _INVALID_RANK)
 
 
 class ExperienceQueue(nn.Module):
@@ -90,9 +124,10 @@ class ExperienceQueue(nn.Module):
         self.version = 0
         #: (version, members changed by that version: an index tensor, or None for "any")
         self.last_change: tuple[int, Tensor | None] = (0, None)
-        #: ``(version, rows, keep, obs, action, q, mask)`` of the last merge: ``keep [R, C]`` indexes
-        #: ``cat([old entries of rows, offered items])``, so that caches of per-entry values can
-        #: be permuted instead of recomputed (None after anything else changed the queue)
+        #: ``(version, member [S], slot [S], obs [S, d], action [S], q [S])`` of the last merge:
+        #: the S slots it wrote and their new entries (every other slot is unchanged), so that
+        #: caches of per-entry values are updated at those slots only (None after anything
+        #: else changed the queue)
         self.last_merge: tuple | None = None
         P, C, d = population, capacity, obs_dim
         kw: dict[str, Any] = {"device": device}
@@ -104,6 +139,10 @@ class ExperienceQueue(nn.Module):
         self.register_buffer("stamp", torch.zeros(P, C, dtype=torch.long, **kw))
         self.register_buffer("size", torch.zeros(P, dtype=torch.long, **kw))
         self.register_buffer("next_stamp", torch.zeros(P, dtype=torch.long, **kw))
+        # derived from (q, stamp, valid), so not saved; rebuilt by load_state_dict
+        self.register_buffer("_rank", torch.full((P, C), _INVALID_RANK, dtype=torch.long, **kw),
+                             persistent=False)
+        self.register_buffer("_true", torch.ones((), dtype=torch.bool, **kw), persistent=False)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -207,7 +246,7 @@ class ExperienceQueue(nn.Module):
                 raise ValueError(
                     f"ExperienceQueue.insert: source must be 0 (agent) or 1 (demo), got {source!r}"
                 )
-            src = torch.full((P, N), int(source), dtype=torch.int8, device=self.device)
+            src = int(source)
 
         # Only members with something to offer change; at an episode end that is usually a
         # few of the P members, so merge just their rows (one host sync to find them).
@@ -217,7 +256,9 @@ class ExperienceQueue(nn.Module):
             rows = None
         else:
             rows = torch.nonzero(active).squeeze(1)
-            obs, action, q, mask, src = (t.index_select(0, rows) for t in (obs, action, q, mask, src))
+            obs, action, q, mask = (t.index_select(0, rows) for t in (obs, action, q, mask))
+            if isinstance(src, Tensor):
+                src = src.index_select(0, rows)
         self._insert_rows(rows, obs, action, q, mask, src, N)
 
     @torch.no_grad()
@@ -236,75 +277,77 @@ class ExperienceQueue(nn.Module):
         if bool(bad.any()):
             kind = "NaN" if bool((mask & torch.isnan(q)).any()) else "infinite"
             raise ValueError(f"ExperienceQueue.insert: q contains {kind} values at unmasked positions")
-        src = torch.full((R, N), SOURCE_AGENT, dtype=torch.int8, device=self.device)
-        self._insert_rows(rows, obs, action, q, mask, src, N)
+        self._insert_rows(rows, obs, action, q, mask, SOURCE_AGENT, N)
 
-    def _insert_rows(self, rows, obs, action, q, mask, src, N) -> None:
-        """Merge into the members ``rows`` (None: all), advance their stamps, record the change."""
-        keep = None
+    def _insert_rows(self, rows, obs, action, q, mask, src, N, n_valid=None) -> None:
+        """Merge into the members ``rows`` (None: all), advance their stamps, record the change.
+
+        ``n_valid [R]``: ``mask.sum(1)`` when the caller knows it.  Unchecked (the callers check)."""
+        written = None
         if rows is None or rows.numel():
             stamp0 = self.next_stamp if rows is None else self.next_stamp.index_select(0, rows)
-            new_stamp = stamp0[:, None] + torch.arange(N, device=self.device)
-            keep = self._merge(rows, obs, action, q, mask, src, new_stamp)
+            written = self._merge(rows, obs, action, q, mask, src, stamp0[:, None] + self._arange(N), n_valid)
         self.next_stamp.add_(N)  # every offered slot advances the stamp, masked or not
-        self.version += 1
-        self.last_merge = None if keep is None else (self.version, rows, keep, obs, action, q, mask)
-        # which members this version changed (None: possibly all), so that potentials can
-        # re-prepare only those rows of their cached keys
-        self.last_change = (self.version, rows)
-
-    def _merge(self, rows, obs, action, q, mask, src, new_stamp) -> Tensor:
-        """Keep the top C of (stored ∪ offered) for the members ``rows`` (None: all); returns
-        ``keep [R, C]``, the kept entries' indices into ``cat([stored, offered])``."""
-        C = self.capacity
-        pick = (lambda t: t) if rows is None else (lambda t: t.index_select(0, rows))
-        cur_obs, cur_action, cur_q, cur_valid, cur_source, cur_stamp = (
-            pick(t) for t in (self.obs, self.action, self.q, self.valid, self.source, self.stamp)
+        # plain attributes, set without nn.Module.__setattr__ (this runs at every episode end)
+        version = self.__dict__["version"] + 1
+        self.__dict__.update(
+            version=version,
+            last_merge=None if written is None else (version, *written),
+            # which members this version changed (None: possibly all), so that potentials can
+            # re-prepare only those rows of their cached keys
+            last_change=(version, rows),
         )
+
+    def _arange(self, n: int) -> Tensor:
+        cached = getattr(self, "_arange_cache", None)
+        if cached is None or cached.numel() < n or cached.device != self.device:
+            cached = self.__dict__["_arange_cache"] = torch.arange(max(n, 1024), device=self.device)
+        return cached[:n]
+
+    def _merge(self, rows, obs, action, q, mask, src, new_stamp, n_valid=None) -> tuple:
+        """FILTER the offered items into the members ``rows`` (None: all), in place.
+
+        The N lowest rank keys of ``stored ∪ offered`` leave (module docstring): the kept
+        offered items, in offer order, are written into the evicted slots, in slot order.
+        Returns ``(member [S], slot [S], obs [S, d], action [S], q [S])``, the S writes.
+        """
+        C = self.capacity
         R, N = q.shape
-        all_obs = torch.cat([cur_obs, obs], dim=1)  # [R, C+N, d]
-        all_action = torch.cat([cur_action, action], dim=1)
-        all_q = torch.cat([cur_q, q], dim=1)
-        all_valid = torch.cat([cur_valid, mask], dim=1)
-        all_source = torch.cat([cur_source, src], dim=1)
-        all_stamp = torch.cat([cur_stamp, new_stamp], dim=1)
-
-        # The stored entries are kept ranked by (q desc, stamp asc), invalid last, so the new
-        # ranking is a *merge* of that list with the new items sorted stably by q desc (one
-        # small sort of N, two batched binary searches) instead of a sort of C + N. Ties:
-        # an existing entry (older stamp) ranks above a new one with equal q, and new items
-        # keep their offer order, which is Alg. 2's "replace only if strictly greater".
-        ex_key = torch.where(cur_valid, cur_q, torch.full_like(cur_q, -torch.inf))  # non-increasing
-        new_key = torch.where(mask, q, torch.full_like(q, -torch.inf))
-        new_order = torch.sort(new_key, dim=1, descending=True, stable=True)
-        neg_ex, neg_new = -ex_key, -new_order.values  # both non-decreasing
-        ranks = torch.arange(max(C, N), device=self.device)
-        pos_ex = ranks[:C] + torch.searchsorted(neg_new, neg_ex, right=False)  # new items strictly above
-        pos_new = ranks[:N] + torch.searchsorted(neg_ex, neg_new, right=True)  # existing at or above
-        dest = torch.cat([pos_ex, pos_new], dim=1)  # where each entry of [existing, new-sorted] lands
-        src_idx = torch.cat([ranks[:C].expand(R, C), C + new_order.indices], dim=1)
-        ranked = torch.empty_like(dest).scatter_(1, dest, src_idx)  # ranked[r] = entry of rank r
-        keep = ranked[:, :C]  # [R, C] indices into the concatenation
-
-        out = {
-            "obs": all_obs.gather(1, keep[:, :, None].expand(R, C, self.obs_dim)),
-            "action": all_action.gather(1, keep),
-            "q": all_q.gather(1, keep),
-            "valid": all_valid.gather(1, keep),
-            "source": all_source.gather(1, keep),
-            "stamp": all_stamp.gather(1, keep),
-        }
-        for name, value in out.items():
-            buf = getattr(self, name)
-            if rows is None:
-                buf.copy_(value)
-            else:
-                buf.index_copy_(0, rows, value)
+        new_rank = rank_key(q, new_stamp, mask)
+        old_rank = self._rank if rows is None else self._rank.index_select(0, rows)
+        leave = torch.cat([old_rank, new_rank], dim=1).topk(N, dim=1, largest=False, sorted=False).indices
+        kept = torch.ones(R, C + N, dtype=torch.bool, device=q.device).scatter_(1, leave, False)[:, C:]
+        # the leaving stored slots come first in ascending order (their indices are < C); the
+        # k-th kept offered item (cumsum k) takes the k-th of them (there are exactly as many)
+        first = torch.nn.functional.pad(leave.sort(dim=1).values, (1, 0))
+        dest = first.gather(1, kept.cumsum(1))
+        # masked items that were "kept" only fill empty slots (ties among -inf): skip them
+        r, j = (kept & mask).nonzero(as_tuple=True)  # the S writes, grouped by row
+        member = r if rows is None else rows.index_select(0, r)
+        at = (member, dest[r, j])
+        obs_s, action_s, q_s = obs[r, j], action[r, j], q[r, j]
+        self.obs.index_put_(at, obs_s)
+        self.action.index_put_(at, action_s)
+        self.q.index_put_(at, q_s)
+        self.stamp.index_put_(at, new_stamp[r, j])
+        self._rank.index_put_(at, new_rank[r, j])
+        self.valid.index_put_(at, self._true)
+        self.source.index_put_(at, src[r, j] if isinstance(src, Tensor) else self._source_value(src))
+        # the union held size + n valid entries, and valid ones always outrank invalid slots
+        grown = mask.sum(dim=1) if n_valid is None else n_valid
         if rows is None:
-            self.size.copy_(self.valid.sum(dim=1))
+            self.size.add_(grown)
         else:
-            self.size.index_copy_(0, rows, out["valid"].sum(dim=1))
-        return keep
+            self.size.index_add_(0, rows, grown)
+        self.size.clamp_(max=C)
+        return member, at[1], obs_s, action_s, q_s
+
+    def _source_value(self, src: int) -> Tensor:
+        cache = self.__dict__.setdefault("_source_values", {})
+        value = cache.get((src, self.device))
+        if value is None:
+            value = cache[(src, self.device)] = torch.tensor(src, dtype=torch.int8, device=self.device)
+        return value
 
     # ------------------------------------------------------------------ misc
     @torch.no_grad()
@@ -323,6 +366,7 @@ class ExperienceQueue(nn.Module):
         self.action.masked_fill_(m[:, None], 0)
         self.source.masked_fill_(m[:, None], 0)
         self.size.masked_fill_(m, 0)
+        self._rank.masked_fill_(m[:, None], _INVALID_RANK)
         self.version += 1
         self.last_change = (self.version, None)
         self.last_merge = None
@@ -370,6 +414,8 @@ class ExperienceQueue(nn.Module):
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[override]
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        with torch.no_grad():
+            self._rank.copy_(rank_key(self.q, self.stamp, self.valid))
         self.version += 1
         self.last_change = (self.version, None)
         self.last_merge = None

@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .queue import ExperienceQueue
+from .queue import SOURCE_AGENT, ExperienceQueue
 from .returns import lengths_to_mask, reward_to_go
 
 __all__ = ["shaping_reward", "IntrospectionRecorder"]
@@ -138,8 +138,9 @@ class IntrospectionRecorder(nn.Module):
             )
         if active is not None and (tuple(active.shape) != (P,) or active.dtype != torch.bool):
             raise ValueError(f"IntrospectionRecorder.record: active must be a bool tensor [P={P}]")
-        self._len_bound += 1
-        if self._len_bound > self.max_len:
+        bound = self.__dict__["_len_bound"] + 1  # plain int, set without nn.Module.__setattr__
+        self.__dict__["_len_bound"] = bound
+        if bound > self.max_len:
             self._len_bound = int(self.length.max()) + 1
             if self._len_bound > self.max_len:
                 self._grow(2 * self.max_len)
@@ -186,31 +187,46 @@ class IntrospectionRecorder(nn.Module):
     def end_episodes(self, done: Tensor) -> None:
         """Estimate (eq. 3) and FILTER (Alg. 2) the episodes of the ``done [P]`` members, then clear them.
 
-        One ``queue.insert`` call for all finished members; members that are
-        not done (and padding past each episode's end) are masked out.
+        One queue merge for all finished members (see :meth:`end_rows`).
         """
         P = self.population
         if tuple(done.shape) != (P,) or done.dtype != torch.bool:
             raise ValueError(
                 f"IntrospectionRecorder.end_episodes: done must be a bool tensor [P={P}]"
             )
-        done = done.to(self.length.device)
-        rows = torch.nonzero(done).squeeze(1)  # the finished members (usually a few of P)
+        self.end_rows(torch.nonzero(done.to(self.length.device)).squeeze(1))
+
+    @torch.no_grad()
+    def end_rows(self, rows: Tensor) -> None:
+        """:meth:`end_episodes` for the members ``rows [R]`` (distinct, ascending, long).
+
+        Eq. 3 on those members' episodes only, then FILTER into just their queues (one
+        merge); padding past each episode's end is masked out.
+        """
+        if rows.numel() == 0:
+            return
         lengths = self.length.index_select(0, rows)
-        remaining = torch.where(done, 0, self.length)
-        # one host sync for both: the longest finished episode, and the new length bound
-        T, self._len_bound = (
-            int(v) for v in torch.stack([lengths.max() if rows.numel() else lengths.sum(),
-                                         remaining.max()]).tolist()
-        )
+        T = int(lengths.max())  # the one host sync of an episode end
         if T > 0:
-            # eq. 3 on the finished members' rows only, then FILTER into just their queues
-            mask = lengths_to_mask(lengths, T)
-            r = self.reward[:, :T].index_select(0, rows).to(torch.float64).masked_fill_(~mask, 0.0)
-            q = reward_to_go(r, self.gamma).to(torch.float32)
-            self.queue.insert_rows(rows, self.obs[:, :T].index_select(0, rows),
-                                   self.action[:, :T].index_select(0, rows), q, mask)
-        self.length.copy_(remaining)
+            mask = self._steps(T) < lengths[:, None]
+            r = torch.where(mask, self.reward.index_select(0, rows)[:, :T], 0.0)
+            if self.gamma == 1.0:  # the paper's CartPole: a reversed cumulative sum, in float64
+                q = r.flip(-1).cumsum(-1, dtype=torch.float64).flip(-1).to(torch.float32)
+            else:
+                q = reward_to_go(r.to(torch.float64), self.gamma).to(torch.float32)
+            if not bool(torch.isfinite(q).all()):
+                raise ValueError("ExperienceQueue.insert: q contains non-finite values at unmasked positions "
+                                 "(a NaN or infinite reward)")
+            self.queue._insert_rows(rows, self.obs.index_select(0, rows)[:, :T],
+                                    self.action.index_select(0, rows)[:, :T], q, mask, SOURCE_AGENT, T,
+                                    n_valid=lengths)
+        self.length.index_fill_(0, rows, 0)
+
+    def _steps(self, T: int) -> Tensor:
+        steps = self.__dict__.get("_steps_cache")
+        if steps is None or steps.numel() < T or steps.device != self.length.device:
+            steps = self.__dict__["_steps_cache"] = torch.arange(max(T, self.max_len), device=self.length.device)
+        return steps[:T]
 
     @torch.no_grad()
     def reset(self, members: Tensor | None = None) -> None:

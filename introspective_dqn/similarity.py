@@ -184,28 +184,36 @@ class GaussianSimilarity(Similarity):
     #: finite "minus infinity" of the action-indicator rows (finite, so that 0 * it is 0)
     _NO_MATCH = -1e30
 
-    def prepare_log_keys(self, y: Tensor, log_w: Tensor, match: Tensor) -> Tensor:
-        """Keys of ``max_i g(x, y_i) w_i`` restricted to the queried action: ``[P, d+1+K, C]``.
+    def _tables(self, K: int, device: torch.device) -> tuple[Tensor, Tensor]:
+        """``(key_tail [K, K], query_tail [K, 1+K])``: row k of the first is 0 at k and -1e30
+        elsewhere (an entry's action indicator), row k of the second ``[1, onehot(k)]``."""
+        cache = self.__dict__.setdefault("_log_tables", {})
+        hit = cache.get((K, device))
+        if hit is None:
+            eye = torch.eye(K, device=device)
+            hit = cache[(K, device)] = ((1.0 - eye) * self._NO_MATCH,
+                                        torch.cat([torch.ones(K, 1, device=device), eye], dim=1))
+        return hit
 
-        ``log g(x, y) + log w = x_w . y_w - |y_w|^2/2 + log w - |x_w|^2/2``.  Column i holds
-        ``[y_w,i ; log w_i - |y_w,i|^2/2 ; m_i]`` where ``m_i[k]`` is 0 if entry i has action k
-        (``match [P, K, C]``) and -1e30 otherwise (the bias is ``-inf`` for an entry with no
-        action, i.e. invalid).  Against the query ``[x_w, 1, onehot(a)]`` (:meth:`log_query`)
-        one GEMM gives ``log(g_i w_i) + |x_w|^2/2`` for the entries with action a and about
-        -1e30 for the others, so a max over i and one exp give eq. 4's max.  Needs w >= 0.
+    def log_key_rows(self, y: Tensor, log_w: Tensor, action: Tensor, K: int) -> Tensor:
+        """Per-entry keys of ``max_i g(x, y_i) w_i`` restricted to the queried action: ``[..., d+1+K]``.
+
+        ``log g(x, y) + log w = x_w . y_w - |y_w|^2/2 + log w - |x_w|^2/2``.  Entry i's row is
+        ``[y_w,i ; log w_i - |y_w,i|^2/2 ; m_i]`` with ``m_i[k]`` 0 if its action is k and -1e30
+        otherwise (``action`` must lie in ``[0, K)``; ``log_w = -inf`` marks an invalid entry).
+        Against the query ``[x_w, 1, onehot(a)]`` (:meth:`log_query`) one GEMM gives
+        ``log(g_i w_i) + |x_w|^2/2`` for the entries with action a and about -1e30 for the
+        others, so a max over i and one exp give eq. 4's max.  Needs w >= 0.
         """
-        yw = self.whiten_(y)  # [P, C, d]
-        bias = log_w.to(torch.float32) - 0.5 * (yw * yw).sum(-1)
-        bias = torch.where(match.any(1), bias, float("-inf"))
-        ind = torch.zeros(match.shape, dtype=torch.float32, device=yw.device).masked_fill_(~match, self._NO_MATCH)
-        return torch.cat([yw.transpose(1, 2), bias[:, None, :], ind], dim=1).contiguous()
+        yw = self.whiten_(y)
+        bias = torch.sub(log_w.to(torch.float32), torch.linalg.vecdot(yw, yw), alpha=0.5)
+        return torch.cat([yw, bias[..., None], self._tables(K, yw.device)[0][action]], dim=-1)
 
     def log_query(self, x: Tensor, action: Tensor, K: int) -> tuple[Tensor, Tensor]:
-        """``([x_w, 1, onehot(action)] [P, B, d+1+K], -|x_w|^2/2 [P, B])``, the query side of
-        :meth:`prepare_log_keys`; ``action`` must lie in ``[0, K)``."""
+        """``([x_w, 1, onehot(action)] [P, B, d+1+K], |x_w|^2 [P, B])``, the query side of
+        :meth:`log_key_rows`; ``action`` must lie in ``[0, K)``."""
         xw = self.whiten_(x)
-        onehot = torch.nn.functional.one_hot(action, K).to(xw.dtype)
-        return torch.cat([xw, torch.ones_like(xw[..., :1]), onehot], dim=-1), -0.5 * (xw * xw).sum(-1)
+        return torch.cat([xw, self._tables(K, xw.device)[1][action]], dim=-1), torch.linalg.vecdot(xw, xw)
 
     def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
         keysT = keys[0]
@@ -230,8 +238,8 @@ class GaussianSimilarity(Similarity):
 def median_bandwidth(h: Tensor, valid: Tensor | None = None, max_points: int = 512) -> Tensor:
     """Median heuristic, per member: the median pairwise Euclidean distance of ``h [P, N, H]``.
 
-    Uses the first ``max_points`` valid rows of each member (the queue stores its
-    best entries first).  Returns ``[P]`` float32; NaN where a member has fewer
+    Uses the first ``max_points`` valid rows of each member, in slot order (no
+    particular order: a queue writes new entries into the slots it evicts).  Returns ``[P]`` float32; NaN where a member has fewer
     than 2 valid rows; distances of 0 are clamped to 1e-6 (identical embeddings).
     """
     P, N, _ = h.shape
@@ -315,9 +323,15 @@ class EmbeddingSimilarity(Similarity):
         self.update_bandwidth(h)
         return self.prepare_embedded(h)
 
-    def prepare_log_keys_embedded(self, h: Tensor, log_w: Tensor, match: Tensor) -> Tensor:
-        """:meth:`GaussianSimilarity.prepare_log_keys` over already-embedded states ``h [P, C, H]``."""
-        return self._gauss.prepare_log_keys(h * self._inv_bw(h), log_w, match)
+    def log_key_rows_embedded(self, h: Tensor, log_w: Tensor, action: Tensor, K: int,
+                              member: Tensor | None = None) -> Tensor:
+        """:meth:`GaussianSimilarity.log_key_rows` over already-embedded states: ``h [P, C, H]``,
+        or ``h [S, H]`` of the members ``member [S]``."""
+        inv = self._inv_bw(h)
+        if member is not None:  # one bandwidth per member (or one for all): pick each row's
+            inv = inv.view(-1)
+            inv = (inv if inv.numel() == 1 else inv.index_select(0, member))[:, None]
+        return self._gauss.log_key_rows(h * inv, log_w, action, K)
 
     def log_query(self, x: Tensor, action: Tensor, K: int) -> tuple[Tensor, Tensor]:
         """:meth:`GaussianSimilarity.log_query` of the embedded queries ``h(x)``."""

@@ -177,8 +177,9 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float, dev: t
         demos.seed_queue(queue, gamma)  # §3.3: demonstrations initialise the queue
     recorder = IntrospectionRecorder(queue, gamma, max_len=cfg.env.max_steps, obs_dim=obs_dim)
     if isinstance(similarity, EmbeddingSimilarity):
-        return EmbeddingQueuePotential(queue, similarity, rho=rho, mode=sh.mode), queue, recorder
-    return QueuePotential(queue, similarity, rho=rho, mode=sh.mode), queue, recorder
+        return (EmbeddingQueuePotential(queue, similarity, rho=rho, mode=sh.mode, n_actions=n_actions),
+                queue, recorder)
+    return QueuePotential(queue, similarity, rho=rho, mode=sh.mode, n_actions=n_actions), queue, recorder
 
 
 def phi_of(potential, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -351,11 +352,12 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
                             bar.update(rec.size)
                         if potential is not None:
                             monitor.scalar("shaping/mean_abs_F", float((ep_abs_f.cpu().numpy()[rec] / lens).mean()), t)
+                    rows = torch.from_numpy(finished).to(dev)
                     if recorder is not None:
                         if skip is not None:  # a half episode never enters the queue
                             recorder.reset(members=skip)
                         # ALGO LOGIC: Alg. 1 lines 18-22: MC returns (eq. 3), FILTER into the queue
-                        recorder.end_episodes(done)
+                        recorder.end_rows(rows)
                     ep_count[finished] += 1
                     if potential is not None and cfg.shaping.rho_schedule != "constant":
                         potential.rho = rho_at(cfg.shaping, torch.from_numpy(ep_count)).to(dev)
@@ -371,7 +373,6 @@ def train_q_lambda(cfg: Config, out_dir: str) -> dict:
                     action_next = torch.where(done, a0, action_next)
                     if potential is not None:  # Φ(s_0, a_0) of the new episodes, under the updated queue
                         if hasattr(potential, "phi_rows"):  # only the members that reset
-                            rows = torch.from_numpy(finished).to(dev)
                             phi0 = potential.phi_rows(rows, next_obs.index_select(0, rows)[:, None, :],
                                                       action_next.index_select(0, rows)[:, None])[:, 0]
                             phi_next = phi_next.index_copy(0, rows, phi0)

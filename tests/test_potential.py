@@ -271,7 +271,7 @@ def test_phi_rows_equals_phi_of_those_members(mode):
 
 
 def test_cached_keys_follow_many_merges_exactly():
-    """The log-domain keys are permuted by each FILTER merge (only offered items are computed):
+    """The log-domain keys are rewritten at the slots each FILTER merge writes (only offered items are computed):
     after inserts that evict, mask, tie and cover all or some members, Φ equals a fresh potential's."""
     g = torch.Generator().manual_seed(9)
     P, C, d = 3, 10, 3

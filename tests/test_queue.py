@@ -237,3 +237,43 @@ def test_version_counter_and_device_follow():
     queue.clear()
     assert queue.version == v + 2
     assert queue.to("cpu").device.type == "cpu"
+
+
+def test_rank_key_orders_like_filter():
+    """Sorting by the int64 rank key is sorting by (q descending, stamp ascending), for any finite
+    float32 q (negative, -0.0 == +0.0, denormal, huge); invalid slots rank last."""
+    from introspective_dqn.queue import rank_key
+
+    gen = torch.Generator().manual_seed(5)
+    special = torch.tensor([0.0, -0.0, 1e-45, -1e-45, 1e-38, -3.4e38, 3.4e38, 1.0, -1.0, 2.5, 2.5])
+    q = torch.cat([special, torch.randn(200, generator=gen) * 10, torch.randint(-3, 3, (100,), generator=gen).float()])
+    stamp = torch.randperm(q.numel(), generator=gen)
+    valid = torch.rand(q.numel(), generator=gen) < 0.9
+    key = rank_key(q, stamp, valid)
+    got = torch.argsort(key, descending=True, stable=True).tolist()
+    order = sorted(range(q.numel()), key=lambda i: (not bool(valid[i]), -float(q[i]), int(stamp[i])))
+    n_valid = int(valid.sum())
+    assert got[:n_valid] == order[:n_valid]
+    assert set(got[n_valid:]) == set(order[n_valid:])
+
+
+def test_merge_writes_only_the_replaced_slots():
+    """A FILTER merge leaves every surviving entry in its slot and writes only the new ones."""
+    gen = torch.Generator().manual_seed(11)
+    P, C, d = 3, 12, 2
+    queue = ExperienceQueue(C, d, population=P)
+    queue.insert(torch.randn(P, C, d, generator=gen), torch.randint(0, 2, (P, C), generator=gen),
+                 torch.rand(P, C, generator=gen))
+    for _ in range(5):
+        before = queue.obs.clone(), queue.stamp.clone()
+        N = 7
+        mask = torch.rand(P, N, generator=gen) < 0.6
+        queue.insert(torch.randn(P, N, d, generator=gen), torch.randint(0, 2, (P, N), generator=gen),
+                     torch.rand(P, N, generator=gen) * 1.5, mask=mask)
+        _, member, slot, obs_s, _, _ = queue.last_merge
+        changed = queue.stamp != before[1]
+        written = torch.zeros(P, C, dtype=torch.bool)
+        written[member, slot] = True
+        assert torch.equal(changed, written)
+        assert torch.equal(queue.obs[~written], before[0][~written])
+        torch.testing.assert_close(queue.obs[member, slot], obs_s)

@@ -104,3 +104,32 @@ def test_embedding_log_domain_path_matches_the_masked_kernel():
     assert (got[act == 2] == 0).all() and (got[act < 2] > 0).all()
     q.insert(torch.randn(1, 5, 4), torch.zeros(1, 5, dtype=torch.long), torch.rand(1, 5) + 2)  # the queue moves on
     torch.testing.assert_close(pot.phi(obs, act), slow.phi(obs, act), rtol=1e-5, atol=1e-7)
+
+
+def test_incremental_embeddings_and_keys_follow_merges_per_member():
+    """P members with their own embedding nets: after merges touching some members, the cached
+    embeddings equal a fresh forward pass and Φ equals a fresh potential's, embedding only the
+    written entries."""
+    torch.manual_seed(1)
+    P, C, d = 3, 10, 4
+    weight = torch.randn(P, d, 6)
+
+    def embed(x):  # [P, N, d] -> [P, N, 6], one net per member
+        return torch.tanh(torch.bmm(x, weight))
+
+    sim = EmbeddingSimilarity(embed, bandwidth=0.8)
+    q = ExperienceQueue(C, d, P)
+    pot = EmbeddingQueuePotential(q, sim, rho=torch.tensor([0.5, 1.0, 2.0]), n_actions=2)
+    q.insert(torch.randn(P, 8, d), torch.randint(0, 2, (P, 8)), torch.rand(P, 8))
+    obs, act = torch.randn(P, 4, d), torch.randint(0, 2, (P, 4))
+    pot.phi(obs, act)
+    new = 0
+    for step in range(6):
+        mask = torch.rand(P, 5) < (0.3 if step % 2 else 0.9)
+        q.insert(torch.randn(P, 5, d), torch.randint(0, 2, (P, 5)), torch.rand(P, 5) * 2, mask=mask)
+        new += q.last_merge[1].numel()
+        got = pot.phi(obs, act)
+        torch.testing.assert_close(pot.embeddings()[q.valid], embed(q.obs)[q.valid])
+        fresh = EmbeddingQueuePotential(q, sim, rho=torch.tensor([0.5, 1.0, 2.0]))
+        torch.testing.assert_close(got, fresh.phi(obs, act), rtol=1e-5, atol=1e-7)
+    assert pot.n_full_embeds == 1 and pot.n_new_embeds == new
