@@ -170,17 +170,22 @@ class IntrospectionRecorder(nn.Module):
         mask = mask.to(dev)
         count = mask.sum(1)
         before = torch.cumsum(mask, 1) - mask.long()  # masked steps earlier in the row
-        self._len_bound += T
-        if self._len_bound > self.max_len:
+        bound = self.__dict__["_len_bound"] + T  # plain int, set without nn.Module.__setattr__
+        self.__dict__["_len_bound"] = bound
+        if bound > self.max_len:
             self._len_bound = int((self.length + count).max())
             if self._len_bound > self.max_len:
                 self._grow(max(2 * self.max_len, self._len_bound))
-        slot = (self.length[:, None] + before) + self._rows[:, None] * self.max_len  # [P, T]
-        flat = slot[mask]
         Tm = self.max_len
-        self.obs.view(P * Tm, -1).index_copy_(0, flat, obs.to(device=dev, dtype=torch.float32)[mask])
-        self.action.view(P * Tm).index_copy_(0, flat, action.to(device=dev, dtype=torch.long)[mask])
-        self.reward.view(P * Tm).index_copy_(0, flat, reward.to(device=dev, dtype=torch.float32)[mask])
+        sel = mask.view(-1).nonzero().squeeze(1)  # the masked steps, row-major: time order per row
+        slot = (self.length[:, None] + before) + self._rows[:, None] * Tm  # [P, T]
+        flat = slot.view(-1).index_select(0, sel)
+        self.obs.view(P * Tm, -1).index_copy_(0, flat, obs.to(device=dev, dtype=torch.float32).reshape(P * T, -1)
+                                              .index_select(0, sel))
+        self.action.view(P * Tm).index_copy_(0, flat, action.to(device=dev, dtype=torch.long).reshape(-1)
+                                             .index_select(0, sel))
+        self.reward.view(P * Tm).index_copy_(0, flat, reward.to(device=dev, dtype=torch.float32).reshape(-1)
+                                             .index_select(0, sel))
         self.length.add_(count)
 
     @torch.no_grad()

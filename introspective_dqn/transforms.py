@@ -270,13 +270,15 @@ class TakenShapingStream:
     def push(self, batch: TensorDictBase) -> TensorDictBase:
         import tensordict
 
-        head = batch[..., :-1]
-        out = head.clone() if self.pending is None else tensordict.cat([self.pending, head], dim=-1)
-        keys = [("next", PHI), ("next", PHI_NEXT), ("next", "done"), ("next", "terminated")]
-        small = batch.select(*keys)  # F needs only these: no second copy of the whole batch
-        seq = small if self.pending is None else tensordict.cat([self.pending.select(*keys), small], dim=-1)
-        self.pending = batch[..., -1:].clone()
-        f = taken_shaping(seq, self.gamma)
+        # one concatenation of the held-back step with the new batch; the output and the next
+        # held-back step are views of it (only the first batch, owned by the collector, is copied)
+        first = self.pending is None
+        seq = batch if first else tensordict.cat([self.pending, batch], dim=-1)
+        out = seq[..., :-1]
+        self.pending = seq[..., -1:].clone() if first else seq[..., -1:]
+        phi, done = seq.get(("next", PHI)), seq.get(("next", "done"))
+        nxt = torch.where(done[..., :-1, :], seq.get(("next", PHI_NEXT))[..., :-1, :], phi[..., 1:, :])
+        f = shaping_reward(phi[..., :-1, :], nxt, self.gamma, seq.get(("next", "terminated"))[..., :-1, :])
         out.set(("next", SHAPING), f)
         out.set(("next", SHAPED_REWARD), out.get(("next", "reward")) + f.to(out.get(("next", "reward")).dtype))
         return out
