@@ -344,7 +344,8 @@ class QueuePotential:
             self._fast = None
             return
         K = max(self.n_actions or 1, int(torch.where(q.valid, q.action, -1).max()) + 1)
-        log_w = torch.log(q.q.clamp(min=0.0)).masked_fill_(~q.valid, float("-inf"))
+        # an entry with a negative action matches no query action (as in the masked kernel)
+        log_w = torch.log(q.q.clamp(min=0.0)).masked_fill_(~q.valid | (q.action < 0), float("-inf"))
         rows = self._key_rows(q.obs, log_w, q.action.clamp(0, K - 1), K, None)
         self._fast, self._fast_K = rows.transpose(1, 2).contiguous(), K
 
@@ -354,8 +355,7 @@ class QueuePotential:
         _, member, slot, obs, act, w = merge
         if member.numel() == 0:
             return True
-        bad = (w < 0) if self.n_actions == self._fast_K else (w < 0) | (act >= self._fast_K)
-        if bool(bad.any()):
+        if bool(((w < 0) | (act < 0) | (act >= self._fast_K)).any()):
             return False
         self._fast[member, :, slot] = self._key_rows(obs, torch.log(w), act, self._fast_K, (member, slot))
         return True
@@ -575,11 +575,13 @@ class EmbeddingQueuePotential(QueuePotential):
             return
         assert self._h is not None and self._h_stamp is not None and self._h_valid is not None
         P = self.queue.population
-        counts = torch.bincount(member, minlength=P)
-        n = int(counts.max())
-        # writes come grouped by member (rows ascending), so a write's place within its member
-        # is its index minus the writes of the members before
-        pos = torch.arange(S, device=member.device) - (counts.cumsum(0) - counts).index_select(0, member)
+        # a merge's writes come grouped by member, so a write's place within its member is its
+        # index minus the index where its member's group starts
+        idx = torch.arange(S, device=member.device)
+        starts = torch.ones(S, dtype=torch.bool, device=member.device)
+        starts[1:] = member[1:] != member[:-1]
+        pos = idx - torch.where(starts, idx, 0).cummax(0).values
+        n = int(pos.max()) + 1
         padded = obs.new_zeros(P, n, obs.shape[-1])
         padded[member, pos] = obs
         self._h[member, slot] = self.similarity.embed(padded)[member, pos]

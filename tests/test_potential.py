@@ -300,3 +300,17 @@ def test_fast_path_chunked_over_capacity_agrees(max_elements):
     got = QueuePotential(queue, sim, rho=0.7, max_elements=max_elements).phi(obs, act)  # 7: chunks of 1 entry
     want = QueuePotential(queue, sim, rho=0.7, log_domain=False).phi(obs, act)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_fast_path_ignores_entries_with_negative_actions_like_the_kernel():
+    """An entry whose action is negative matches no query, on the fast path as in the masked kernel,
+    whether it arrives in the first fill or in a later merge."""
+    queue = ExperienceQueue(8, 3, population=2)
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    pot = QueuePotential(queue, sim, rho=0.5)
+    slow = QueuePotential(queue, sim, rho=0.5, log_domain=False)
+    obs, act = torch.randn(2, 4, 3), torch.tensor([[0, 1, 0, 1], [1, 1, 0, 0]])
+    queue.insert(torch.randn(2, 3, 3), torch.tensor([[-1, 0, 1], [1, -2, 0]]), torch.rand(2, 3) + 1)
+    torch.testing.assert_close(pot.phi(obs, act), slow.phi(obs, act), rtol=1e-5, atol=1e-7)
+    queue.insert(torch.randn(2, 2, 3), torch.tensor([[-1, -1], [0, -3]]), torch.rand(2, 2) + 5)
+    torch.testing.assert_close(pot.phi(obs, act), slow.phi(obs, act), rtol=1e-5, atol=1e-7)

@@ -133,3 +133,24 @@ def test_incremental_embeddings_and_keys_follow_merges_per_member():
         fresh = EmbeddingQueuePotential(q, sim, rho=torch.tensor([0.5, 1.0, 2.0]))
         torch.testing.assert_close(got, fresh.phi(obs, act), rtol=1e-5, atol=1e-7)
     assert pot.n_full_embeds == 1 and pot.n_new_embeds == new
+
+
+def test_incremental_embeddings_with_rows_in_any_order():
+    """``insert_rows`` with members in descending order: each write still gets its own member's net."""
+    torch.manual_seed(2)
+    P, C, d = 3, 12, 4
+    weight = torch.randn(P, d, 5)
+
+    def embed(x):
+        return torch.tanh(torch.bmm(x, weight))
+
+    sim = EmbeddingSimilarity(embed, bandwidth=1.0)
+    q = ExperienceQueue(C, d, P)
+    pot = EmbeddingQueuePotential(q, sim, rho=1.0)
+    q.insert(torch.randn(P, 4, d), torch.randint(0, 2, (P, 4)), torch.rand(P, 4))
+    pot.embeddings()
+    rows = torch.tensor([2, 1, 0])
+    q.insert_rows(rows, torch.randn(3, 3, d), torch.randint(0, 2, (3, 3)), torch.rand(3, 3) + 1,
+                  torch.tensor([[True, True, True], [True, True, False], [True, True, True]]))
+    torch.testing.assert_close(pot.embeddings()[q.valid], embed(q.obs)[q.valid])
+    assert pot.n_full_embeds == 1
