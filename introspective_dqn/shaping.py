@@ -22,7 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from .queue import SOURCE_AGENT, ExperienceQueue
-from .returns import lengths_to_mask, reward_to_go
+from .returns import reward_to_go
 
 __all__ = ["shaping_reward", "IntrospectionRecorder"]
 
