@@ -35,6 +35,15 @@ DIGESTS = {
     "rlfd": "1094d612bd033aecc618f407de5c25dbec6289dae18c65a733e2bb8025f1b198",
     "tile_similarity_lam0.8": "a52dbd538934763fc660a3ed9969a4c667173bb45d6632de31e5e4e09447da16",
 }
+#: the same runs on an AMD EPYC host: the raw-state Φ is a float32 GEMM (the log-domain kernel),
+#: and MKL's kernels for that CPU round some of its dot products differently, which reaches the
+#: shaped returns (the runs without a Gaussian Φ have one digest everywhere).  Same code, cf2c538's
+#: loop and this one alike (checked on 3970fdf and after it on that host).
+OTHER_CPU_DIGESTS = {
+    "introspective": "b36e3dc19925eb358ddd68830ce7aa4aa6ebc5a6c579dd6b1a12f2f9f8285df9",
+    "introspective_demos_rho_schedule": "5a87abb66120384a008c04f9335d4d1e0d0ffe8e0b9749f637ef0e94cac59186",
+    "rlfd": "fe6ae9dc1ac674c8942380da169ae31542d676d0df3561df92f40374ab955d91",
+}
 ROWS = {"none": 120, "introspective": 120, "introspective_demos_rho_schedule": 24, "rlfd": 36,
         "tile_similarity_lam0.8": 90}
 
@@ -56,7 +65,8 @@ def run_case(make_cfg, name: str, out: Path) -> tuple[str, int]:
 def test_tile_rows_are_those_of_the_pre_harness_loop(tmp_path, cfg_factory, name):
     digest, n = run_case(cfg_factory, name, tmp_path)
     assert n == ROWS[name]
-    assert digest == DIGESTS[name], f"{name}: metrics.csv rows changed (see the module docstring)"
+    assert digest in (DIGESTS[name], OTHER_CPU_DIGESTS.get(name)), \
+        f"{name}: metrics.csv rows changed (see the module docstring)"
 
 
 if __name__ == "__main__":  # regenerate the digests
