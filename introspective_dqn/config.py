@@ -163,9 +163,14 @@ class DQNConfig:
     #: run length (env frames) when train.frames is null; DQN ignores train.episodes
     total_frames: int = 50_000
     max_grad_norm: float | None = 10.0
+    #: torchrl: one member on DQNLoss/EGreedyModule/ReplayBuffer (runners/dqn.py); stacked: P members
+    #: in one process (learners/dqn_population.py); auto: torchrl at population=1, else stacked
+    learner: str = "auto"
 
     def __post_init__(self):
         _check(0.0 <= self.gamma <= 1.0, f"agent.gamma must be in [0, 1], got {self.gamma}")
+        _check(self.learner in ("auto", "torchrl", "stacked"),
+               f"agent.learner must be auto, torchrl or stacked, got {self.learner}")
         _check(self.lr > 0.0, f"agent.lr must be > 0, got {self.lr}")
         _check(self.buffer_size >= 1, f"agent.buffer_size must be >= 1, got {self.buffer_size}")
         _check(self.batch_size >= 1, f"agent.batch_size must be >= 1, got {self.batch_size}")

@@ -66,7 +66,7 @@ from typing import Literal, Protocol, runtime_checkable
 import torch
 from torch import Tensor, nn
 
-from .queue import ExperienceQueue
+from .queue import ExperienceQueue, rank_key
 from .similarity import EmbeddingSimilarity, Similarity
 
 __all__ = [
@@ -623,7 +623,10 @@ class EmbeddingQueuePotential(QueuePotential):
                 self._embed_written(merge)  # one merge since the cache: embed its new entries only
             else:
                 h = self._embed_entries()
-                sim.update_bandwidth(h, q.valid)
+                if sim.fixed_bandwidth is None:  # the median over the best-ranked entries, not over slot order,
+                    # which depends on how the queue's merges were padded (on the other members)
+                    order = rank_key(q.q, q.stamp, q.valid).argsort(dim=1, descending=True)
+                    sim.update_bandwidth(h.gather(1, order[..., None].expand_as(h)), q.valid.gather(1, order))
                 self._h, self._h_stamp, self._h_valid = h, q.stamp.clone(), q.valid.clone()
                 self._h_version = sim.version
         self._h_key = key

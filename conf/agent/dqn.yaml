@@ -23,5 +23,6 @@ agent:
   slice_len: 8
   total_frames: 50000     # run length when train.frames is null (DQN ignores train.episodes)
   max_grad_norm: 10.0
+  learner: auto           # torchrl (DQNLoss, one member) | stacked (P members in one process) | auto
 env:
   max_steps: 500          # CartPole-v1's own time limit (CleanRL)

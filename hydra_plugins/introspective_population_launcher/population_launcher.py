@@ -11,8 +11,9 @@ population (:class:`introspective_dqn.runners.harness.RunContext` with ``jobs=``
   ``env.max_steps`` (CartPole) and whether demos seed the queue (one demos file per population);
   each member keeps its job's values (:class:`introspective_dqn.factories.Members`).  Keys that
   change tensor shapes or the algorithm (capacity, tilings, bins, hash size, the env, the
-  similarity kind, ``shaping=none|introspective|rlfd``) split the populations; the TorchRL
-  learners' jobs are groups of one, run as the basic launcher would.
+  similarity kind, ``shaping=none|introspective|rlfd``) split the populations.  DQN jobs that
+  name ``agent.learner=stacked`` batch over :data:`DQN_BATCHED_KEYS` (seeds, ρ and its schedule,
+  σ); the other TorchRL learners' jobs are groups of one, run as the basic launcher would.
 * **Outputs.** Every job gets its own directory exactly where the basic launcher puts it
   (Hydra's own ``run_job`` writes ``.hydra/``), with its own ``metrics.csv`` (its member
   indices and seeds), TensorBoard run and summary; ``introspective_dqn.analyze`` reads them
@@ -56,6 +57,10 @@ log = logging.getLogger(__name__)
 #: config keys that may differ between the jobs of one population (each member keeps its job's value)
 BATCHED_KEYS = ("seed", "population", "agent.gamma", "agent.lam", "agent.alpha", "agent.epsilon", "shaping.rho",
                 "shaping.rho_end", "shaping.rho_decay_episodes", "similarity.sigma", "env.max_steps", "demos")
+#: the same for DQN on the stacked learner (``agent.learner=stacked``): its optimiser and
+#: schedules are shared scalars, so only the seeds and the shaping's per-member values batch
+DQN_BATCHED_KEYS = ("seed", "population", "shaping.rho", "shaping.rho_end", "shaping.rho_decay_episodes",
+                    "similarity.sigma")
 
 
 @dataclasses.dataclass
@@ -78,6 +83,11 @@ def group_key(cfg) -> str | None:
     if not is_batchable(cfg):
         return None
     d = asdict(cfg)
+    if cfg.agent.name == "dqn":
+        for key in DQN_BATCHED_KEYS:
+            node, _, leaf = key.rpartition(".")
+            (d[node] if node else d).pop(leaf)
+        return repr(sorted(d.items()))
     keep = set()
     if cfg.env.name != "cartpole":
         keep.add("env.max_steps")  # the emulators take one time limit

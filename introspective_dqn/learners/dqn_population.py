@@ -63,6 +63,8 @@ __all__ = ["PopulationDQNLearner", "member_grad_norms"]
 
 #: lanes of the members' counter-based streams (counter = n * _LANES + lane)
 _ACT, _REPLAY, _LANES = 0, 1, 2
+#: the fewest rows a batched GEMM gets (smaller matrices are zero-padded to it; see ``_mlp``)
+MIN_ROWS = 16
 #: the keys of a transition the TD0 loss reads
 _KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"))
 
@@ -158,13 +160,29 @@ class PopulationDQNLearner:
         """``obs [P, N, d] -> Q [P, N, A]`` under the stacked ``params`` (member k's on row k)."""
         if self.impl == "vmap":
             return self._vq(params, obs)
-        x = obs
-        for prefix, relu in self._layers:
+        return self._mlp(params, obs, self._layers)
+
+    @staticmethod
+    def _mlp(params: TensorDictBase, obs: torch.Tensor, layers) -> torch.Tensor:
+        """The Linear/ReLU ``layers`` as ``baddbmm`` over the stacked weights.  Fewer than
+        :data:`MIN_ROWS` rows are padded to it: MKL computes a row of a small GEMM (M < 12 here)
+        in other kernels, with other roundings, depending on M and on the batch count, so a
+        member's Φ and actions would depend on the other members (docs/deviations.md)."""
+        n = obs.shape[-2]
+        x = obs if n >= MIN_ROWS else torch.cat([obs, obs.new_zeros(*obs.shape[:-2], MIN_ROWS - n, obs.shape[-1])], -2)
+        for prefix, relu in layers:
             w, b = params[prefix + ("weight",)], params[prefix + ("bias",)]
             x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
             if relu:
                 x = x.relu_()  # in place: baddbmm's backward does not read its output
-        return x
+        return x if n >= MIN_ROWS else x[..., :n, :]
+
+    def embed(self, params: TensorDictBase, obs: torch.Tensor) -> torch.Tensor:
+        """``obs [P, N, d] -> h [P, N, H]``: the penultimate activations (the trunk of an
+        :class:`MLPQ`, what the head reads) under the stacked ``params``."""
+        if self._layers is None:
+            raise ValueError("embeddings need an MLPQ of Linear and ReLU layers")
+        return self._mlp(params, obs, self._layers[:-1])
 
     @property
     def epsilon(self) -> float:
@@ -273,13 +291,16 @@ class PopulationDQNLearner:
         return {key: v.clone() for key, v in src[k].flatten_keys(".").items()}
 
     def state_dict(self) -> dict:
-        return {"params": self.params.data.clone(), "target": self.target.clone(),
+        return {"params": self.params.data.flatten_keys(".").to_dict(), "target": self.target.flatten_keys(".").to_dict(),
                 "optim": self.optim.state_dict(), "replay_buffer": self.rb.state_dict(),
                 "n_updates": self.n_updates, "n_acts": self.n_acts, "frames": self.frames}
 
     def load_state_dict(self, state: dict) -> None:
-        self.params.data.update_(state["params"])
-        self.target.update_(state["target"])
+        for name, dst in (("params", self.params.data), ("target", self.target)):
+            src = state[name]
+            if not isinstance(src, TensorDictBase):
+                src = TensorDict(src, batch_size=dst.batch_size).unflatten_keys(".")
+            dst.update_(src)
         self.optim.load_state_dict(state["optim"])
         self.rb.load_state_dict(state["replay_buffer"])
         self.n_updates, self.n_acts, self.frames = int(state["n_updates"]), int(state["n_acts"]), int(state["frames"])

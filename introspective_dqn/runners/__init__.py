@@ -4,7 +4,9 @@
   (paper Alg. 1), CartPole and Mario;
 * :func:`~introspective_dqn.runners.q_lambda_neural.train_q_lambda_neural` — Q(λ) with a
   neural Q on TorchRL's CartPole;
-* :func:`~introspective_dqn.runners.dqn.train_dqn` — DQN from TorchRL parts.
+* :func:`~introspective_dqn.runners.dqn.train_dqn` — DQN from TorchRL parts (one member);
+* :func:`~introspective_dqn.runners.dqn_population.train_dqn_population` — P DQN members in one
+  process (``agent.learner=stacked``).
 
 :func:`run_training` picks one from ``cfg.agent`` / ``cfg.qfunction``.  The TorchRL loops
 are imported only when used (importing torchrl is slow, and it sets multiprocessing to
@@ -15,12 +17,22 @@ from __future__ import annotations
 
 from introspective_dqn.config import Config, ConfigError
 
-__all__ = ["run_training", "is_batchable"]
+__all__ = ["run_training", "is_batchable", "stacked_dqn"]
+
+
+def stacked_dqn(cfg: Config) -> bool:
+    """Whether ``agent=dqn`` trains on the stacked P-member learner (``agent.learner``; ``auto``:
+    the TorchRL one-member learner at ``population=1``, the stacked one above)."""
+    return cfg.agent.name == "dqn" and (cfg.agent.learner == "stacked" or
+                                        (cfg.agent.learner == "auto" and cfg.population > 1))
 
 
 def is_batchable(cfg: Config) -> bool:
-    """Whether several jobs of this kind can train as one population (the tile Q(λ) loop)."""
-    return cfg.agent.name == "q_lambda" and cfg.qfunction.name != "mlp"
+    """Whether several jobs of this kind can train as one population: the tile Q(λ) loop, and DQN
+    on the stacked learner when the job names it (``agent.learner=stacked``), so that a job's rows
+    do not depend on the launcher."""
+    return (cfg.agent.name == "q_lambda" and cfg.qfunction.name != "mlp") or (
+        cfg.agent.name == "dqn" and cfg.agent.learner == "stacked")
 
 
 def run_training(cfg: Config, out_dir: str, stop_after: int | None = None, jobs=None):
@@ -31,13 +43,18 @@ def run_training(cfg: Config, out_dir: str, stop_after: int | None = None, jobs=
     if jobs is not None:
         if not is_batchable(cfg):
             raise ConfigError(f"agent={cfg.agent.name} qfunction={cfg.qfunction.name} runs one job per population")
-        from introspective_dqn.runners.q_lambda import train_q_lambda
+        if cfg.agent.name == "dqn":
+            from introspective_dqn.runners.dqn_population import train_dqn_population as train_jobs
+        else:
+            from introspective_dqn.runners.q_lambda import train_q_lambda as train_jobs
 
-        return train_q_lambda(cfg, out_dir, stop_after=stop_after, jobs=jobs)
+        return train_jobs(cfg, out_dir, stop_after=stop_after, jobs=jobs)
     if cfg.agent.name == "q_lambda" and cfg.qfunction.name != "mlp":
         from introspective_dqn.runners.q_lambda import train_q_lambda as train
     elif cfg.agent.name == "q_lambda":
         from introspective_dqn.runners.q_lambda_neural import train_q_lambda_neural as train
+    elif stacked_dqn(cfg):
+        from introspective_dqn.runners.dqn_population import train_dqn_population as train
     elif cfg.agent.name == "dqn":
         from introspective_dqn.runners.dqn import train_dqn as train
     else:

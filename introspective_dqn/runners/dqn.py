@@ -21,7 +21,8 @@ Read top to bottom:
 With ``similarity=embedding`` the potential compares penultimate activations of a
 *snapshot* of the Q-network's trunk, copied from the online network at each target sync
 (or every ``similarity.refresh_every`` gradient steps); the queue's entry embeddings are
-cached in between.  One member per process (``population=1``; docs/deviations.md).
+cached in between.  One member per process (``population=1``); P members in one process:
+:mod:`introspective_dqn.runners.dqn_population` (``agent.learner=stacked``).
 
 Checkpoints hold the learner (networks, Adam, the replay buffer, ε, the update count),
 the queue, the embedding snapshot, the RNGs and the counters.  The collector's in-flight
@@ -62,8 +63,8 @@ __all__ = ["train_dqn"]
 def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     a, sh, dev = cfg.agent, cfg.shaping, torch.device(cfg.device)
     if cfg.population != 1:
-        raise ConfigError("agent=dqn trains one member per process: set population=1 and run seeds with Hydra "
-                          "multirun, e.g. -m seed=0,1,2,3,4 (docs/deviations.md)")
+        raise ConfigError("agent.learner=torchrl trains one member per process: set population=1, or "
+                          "agent.learner=stacked for P members in one process (docs/deviations.md)")
     if cfg.similarity.name == "embedding" and cfg.qfunction.name != "mlp" and sh.name == "introspective":
         raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames

@@ -1,0 +1,197 @@
+"""P DQN members in one process (``agent=dqn agent.learner=stacked``), optionally introspective.
+
+The same algorithm as :mod:`introspective_dqn.runners.dqn` (DQN of Mnih et al. 2015 with
+CleanRL's CartPole settings; introspective shaping of the paper's eq. 4 and Alg. 1 lines 14,
+18–22 on the collected transitions), for P independent members at once. Read top to bottom:
+
+* env — :class:`~introspective_dqn.envs.cartpole.PopulationCartPole` (member k seeded with its
+  own seed, CartPole-v1's dynamics) as one batch-``[P]`` TorchRL env (``GymWrapper``, autoreset
+  disabled: the collector resets a finished member through ``"_reset"``, so no bogus autoreset
+  transition is collected);
+* policy — ε-greedy over the members' stacked Q-networks
+  (:class:`~introspective_dqn.learners.dqn_population.PopulationDQNLearner`), one action per member
+  per env step; member k's draws come from its own random stream;
+* collector — one TorchRL ``Collector`` step advances all P envs; a batch is ``[P, train_frequency]``;
+* shaping — the collector's ``postproc`` is
+  :class:`~introspective_dqn.transforms.BatchIntrospectiveShaping` over the members' queues (row k
+  of the batch is member k's queue), F completed one step late by
+  :class:`~introspective_dqn.transforms.TakenShapingStream` (``shaping.next_action=taken``);
+* learner — one gradient step per member per batch once ``learning_starts`` frames (per member)
+  are in: each member samples only its own transitions.
+
+Member k of a ``seed=s`` population trains as a ``population=1 agent.learner=stacked`` run with
+``seed=s+k`` (tests/runners/test_dqn_population_runner.py): its network is built under its own
+seed, and its env, ε-greedy and replay streams are keyed by its seed alone.
+
+``metrics.csv`` rows are written per episode end, member by member, with each member's own
+frame count in ``env_steps``.  Checkpoints hold the learner (networks, Adam, replay, counters),
+the queues, the embedding snapshot and the envs' random streams; as in the one-member loop the
+collector's in-flight episodes restart on resume (docs/deviations.md).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.collectors import Collector
+
+from introspective_dqn.checkpoint import restore_shaping, shaping_state
+from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs.torchrl_env import wrap_vec
+from introspective_dqn.factories import Members, make_shaping, schedule_rho
+from introspective_dqn.learners.dqn_population import PopulationDQNLearner
+from introspective_dqn.qfunctions.mlp import MLPQ
+from introspective_dqn.runners.harness import Job, RunContext
+from introspective_dqn.similarity import EmbeddingSimilarity
+from introspective_dqn.transforms import SHAPED_REWARD, SHAPING, BatchIntrospectiveShaping, TakenShapingStream
+
+__all__ = ["train_dqn_population", "MemberEpisodeSums"]
+
+
+def member_networks(cfg: Config, seeds: list[int], obs_dim: int, n_actions: int) -> list[MLPQ]:
+    """Member k's initial Q-network, built under ``torch.manual_seed(seeds[k])`` (as a one-member run)."""
+    nets = []
+    for s in seeds:
+        torch.manual_seed(int(s))
+        nets.append(MLPQ(obs_dim, n_actions, cfg.qfunction.hidden).to(cfg.device))
+    torch.manual_seed(cfg.seed)
+    return nets
+
+
+def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = None,
+                         jobs: list[Job] | None = None):
+    a, sh, dev = cfg.agent, cfg.shaping, torch.device(cfg.device)
+    if cfg.env.name != "cartpole":
+        raise ConfigError(f"agent.learner=stacked runs on env=cartpole, got env={cfg.env.name}")
+    if cfg.qfunction.name != "mlp":
+        raise ConfigError("agent.learner=stacked needs qfunction=mlp")
+    frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
+    ctx = RunContext(cfg, out_dir, n_episodes=None, max_frames=frames, stop_after=stop_after, jobs=jobs)
+    if ctx.finished_summary is not None:
+        return ctx.finished_summary
+    P = cfg.population
+    members = Members([(j.cfg, j.cfg.population) for j in ctx.jobs]) if len(ctx.jobs) > 1 else None
+    ctx.seed_everything()
+    vec = PopulationCartPole(num_envs=P, max_episode_steps=cfg.env.max_steps)
+    env = wrap_vec(vec, device=cfg.device)
+    vec.reset(seed=ctx.seeds)  # member k's start states: its own generator (the collector's reset continues it)
+    obs_dim, n_actions = int(vec.single_observation_space.shape[0]), int(vec.single_action_space.n)
+
+    # ALGO LOGIC: the members' Q-networks, the learner and the shaping (queues, recorder, Φ)
+    learner = PopulationDQNLearner(a, member_networks(cfg, ctx.seeds, obs_dim, n_actions), n_actions, frames,
+                                   ctx.seeds, device=dev)
+    similarity = snapshot = None
+    if sh.name == "introspective" and cfg.similarity.name == "embedding":
+        snapshot = learner.params.data.clone()  # h(s) of each member under its last synced parameters
+        similarity = EmbeddingSimilarity(lambda x: learner.embed(snapshot, x), bandwidth=cfg.similarity.bandwidth)
+    potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, dev, similarity=similarity,
+                                              members=members)
+    shaper = stream = None
+    if potential is not None:
+        shaper = BatchIntrospectiveShaping(potential, recorder, a.gamma, n_actions, sh.next_action,
+                                           q_fn=lambda obs: learner.q_values(learner.params.data, obs))
+        if sh.next_action == "taken":
+            stream = TakenShapingStream(a.gamma)
+    refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
+    episode = MemberEpisodeSums(P)
+
+    loop = {"collected": 0, "t_sampling": 0.0, "t_training": 0.0}
+    ctx.track_module("learner", learner)
+    ctx.track("shaping", lambda: shaping_state(queue, potential, similarity, None if snapshot is None else
+                                               snapshot.flatten_keys(".").to_dict()),
+              lambda st: restore_shaping(st, queue, potential, similarity, None if snapshot is None else
+                                         lambda d: snapshot.update_(TensorDict(d, [P]).unflatten_keys("."))))
+    ctx.track("env", vec.get_state, lambda st: None)
+    ctx.track("loop", lambda: dict(loop), loop.update)
+    ctx.watch(queue=queue, potential=potential, similarity=similarity)
+    if ctx.resuming:
+        ctx.restore()
+        vec.set_state(ctx.saved("env"))  # the members' generators; in-flight episodes restart
+        episode.frames = loop["collected"]
+        print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']} per member "
+              f"(the in-flight episodes restart from fresh start states)")
+    policy = TensorDictModule(learner.act, in_keys=["observation"], out_keys=["action"])
+    # ENV: one collector batch is train_frequency frames of every member, [P, T]
+    collector = Collector(env, policy, frames_per_batch=a.train_frequency * P,
+                          total_frames=max(frames - loop["collected"], 1) * P, device=dev,
+                          auto_register_policy_transforms=False, postproc=shaper)
+    it = iter(collector)
+    last_loss = last_q = torch.full((P,), float("nan"))
+    with ctx.running(*ctx.progress(loop["collected"]), f"DQN P={P}"):
+        while not ctx.done(loop["collected"]):
+            t0 = time.perf_counter()
+            batch = next(it)  # ENV STEP: train_frequency frames of every member, through the shaping
+            loop["t_sampling"] += time.perf_counter() - t0
+            before = loop["collected"]
+            loop["collected"] = collected = before + batch.shape[-1]
+            learner.step_exploration(batch.shape[-1])
+            ctx.advance(batch.shape[-1])
+
+            # ALGO LOGIC: F per transition (completed one step late with next_action=taken)
+            if stream is not None:
+                batch = stream.push(batch)
+            env_reward = batch.get(("next", "reward"))
+            if potential is not None:
+                batch.set(("next", "reward"), batch.get(("next", SHAPED_REWARD)))
+            episode.record(ctx, cfg, potential, members, batch, env_reward, dev)
+            learner.extend(batch)
+
+            # ALGO LOGIC: one gradient step per member per batch once learning_starts frames are in
+            if learner.ready(collected):
+                t0 = time.perf_counter()
+                last_loss, sample, synced = learner.update()
+                ctx.check_finite(last_loss, collected)  # never train on a diverged net
+                if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
+                    snapshot.update_(learner.params.data)  # the embedding follows the target network
+                    similarity.refresh()
+                loop["t_training"] += time.perf_counter() - t0
+                if ctx.log_due(collected):
+                    last_q = learner.mean_q(sample)
+            if ctx.log_due(collected):
+                ctx.log(collected, {"charts/epsilon": learner.epsilon,
+                                    "losses/td_loss": [float(last_loss[sl].mean()) for sl in ctx.members],
+                                    "losses/q_values": [float(last_q[sl].mean()) for sl in ctx.members],
+                                    "time/sampling": loop["t_sampling"], "time/training": loop["t_training"]},
+                        td=False)
+            if ctx.stop_requested():
+                break
+            ctx.maybe_checkpoint(collected, before)
+    collector.shutdown()
+    return ctx.finish(loop["collected"], {
+        "time_sampling": loop["t_sampling"], "time_training": loop["t_training"], "n_updates": learner.n_updates,
+        "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0})
+
+
+class MemberEpisodeSums:
+    """Every member's episode in flight: its length, return and shaped return Σ (r + F), continued
+    across collector batches.  The sums run frame by frame in float64 over all members at once (a
+    loop over the T frames of a batch, vectorised over members), so member k's rows equal those of a
+    one-member run to the last bit."""
+
+    def __init__(self, P: int):
+        self.length = np.zeros(P, dtype=np.int64)
+        self.ret = np.zeros(P)
+        self.shaped = np.zeros(P)
+        self.frames = 0  # frames per member recorded so far (env_steps of the rows)
+
+    def record(self, ctx: RunContext, cfg: Config, potential, members, batch, env_reward, dev) -> None:
+        P, T = batch.shape
+        done = batch.get(("next", "done")).reshape(P, T).numpy()
+        r = env_reward.reshape(P, T).numpy().astype(np.float64)
+        x = r + batch.get(("next", SHAPING)).reshape(P, T).numpy().astype(np.float64) if potential is not None else r
+        for t in range(T):
+            self.length += 1
+            self.ret += r[:, t]
+            self.shaped += x[:, t]
+            ends = np.flatnonzero(done[:, t])
+            if ends.size:
+                step = self.frames + t + 1
+                ctx.episodes.end(ends, self.length[ends], self.ret[ends], self.shaped[ends], step, step=step)
+                schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
+                self.length[ends], self.ret[ends], self.shaped[ends] = 0, 0.0, 0.0
+        self.frames += T
