@@ -252,8 +252,14 @@ class ShapingConfig:
     rho_schedule: str = "constant"
     rho_end: float = 0.0
     rho_decay_episodes: int = 500
+    #: DQN (agent.learner=stacked): where F enters the replayed reward. collection: F under the
+    #: queue at collection time, stored with the transition; sample: F = γΦ(s', â)(1 − terminal)
+    #: − Φ(s, a) under the current queue at each replay sample (â greedy under the online net)
+    shape_at: str = "collection"
 
     def __post_init__(self):
+        _check(self.shape_at in ("collection", "sample"),
+               f"shaping.shape_at must be collection|sample, got {self.shape_at}")
         _check(self.name in ("none", "introspective", "rlfd"),
                f"shaping.name must be none|introspective|rlfd, got {self.name}")
         _check(self.rho >= 0.0, f"shaping.rho must be >= 0, got {self.rho}")

@@ -91,3 +91,18 @@ def test_sigterm_checkpoints_the_running_populations_and_starts_no_other(tmp_pat
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.count("resuming") == 2
     assert len(rows(tmp_path / "2")) == 2 * 1500
+
+
+def test_stacked_dqn_jobs_batch_by_seed_and_rho_and_equal_the_basic_launcher(tmp_path):
+    """Issue 15: DQN jobs on the stacked learner train as one population per condition."""
+    args = ["agent=dqn", "qfunction=mlp", "agent.learner=stacked", "train.frames=600", "agent.learning_starts=200",
+            "agent.batch_size=32", "agent.target_update=100", "shaping=introspective", "similarity=raw",
+            "seed=0,5", "shaping.rho=0.2,1.0"]
+    pop, basic = tmp_path / "pop", tmp_path / "basic"
+    res = multirun(pop, *args)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert multirun(basic, *args, launcher="basic").returncode == 0
+    assert sorted(p.name for p in (pop / ".population").iterdir()) == ["jobs_0-3_4"]  # one population of 8
+    for j in range(4):
+        assert rows(pop / str(j)) == rows(basic / str(j)), f"job {j}"
+        assert len(rows(pop / str(j))) > 20

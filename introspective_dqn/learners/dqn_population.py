@@ -151,6 +151,9 @@ class PopulationDQNLearner:
         self.sync_every = max(1, a.target_update // a.train_frequency)  # in gradient steps, as DQNLearner
         self.hard = a.tau >= 1.0
         self.annealing = max(1, int(a.exploration_fraction * frames))
+        #: ``(obs [P, B, d], action [P, B], next_obs, terminated [P, B]) -> F [P, B]`` added to the
+        #: replayed reward at each sample (None: the stored reward is used as it is)
+        self.shaping_fn = None
         self.n_updates = 0  # gradient steps (each member takes one per update)
         self.n_acts = 0     # act() calls (one action per member each)
         self.frames = 0     # frames collected per member (ε's schedule)
@@ -248,6 +251,9 @@ class PopulationDQNLearner:
                 b = q_next.argmax(-1, keepdim=True)
             next_value = q_next.gather(-1, b)  # [P, B, 1]
             reward, terminated = nxt["reward"], nxt["terminated"]
+            if self.shaping_fn is not None:  # F under the current potential (loss-side shaping)
+                f = self.shaping_fn(obs, action, nxt["observation"], terminated.squeeze(-1))
+                reward = reward + f.unsqueeze(-1).to(reward.dtype)
             target = (reward + self.gamma * (~terminated).int() * next_value).squeeze(-1)
         return F.mse_loss(pred, target, reduction="none").mean(-1)
 

@@ -67,6 +67,8 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
                           "agent.learner=stacked for P members in one process (docs/deviations.md)")
     if cfg.similarity.name == "embedding" and cfg.qfunction.name != "mlp" and sh.name == "introspective":
         raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
+    if sh.shape_at != "collection":
+        raise ConfigError("shaping.shape_at=sample needs agent.learner=stacked")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
     ctx = RunContext(cfg, out_dir, n_episodes=None, max_frames=frames, stop_after=stop_after)
     if ctx.finished_summary is not None:

@@ -17,7 +17,10 @@ CleanRL's CartPole settings; introspective shaping of the paper's eq. 4 and Alg.
   of the batch is member k's queue), F completed one step late by
   :class:`~introspective_dqn.transforms.TakenShapingStream` (``shaping.next_action=taken``);
 * learner — one gradient step per member per batch once ``learning_starts`` frames (per member)
-  are in: each member samples only its own transitions.
+  are in: each member samples only its own transitions.  ``shaping.shape_at=sample`` replays the
+  env reward and adds F under the current queue at sample time (a loss-side shaping: the replayed
+  transitions then all share one potential, so F telescopes as in Ng et al. 1999), with â the
+  online network's greedy action in s′; the rows' shaped return stays the collection-time one.
 
 Member k of a ``seed=s`` population trains as a ``population=1 agent.learner=stacked`` run with
 ``seed=s+k`` (tests/runners/test_dqn_population_runner.py): its network is built under its own
@@ -47,6 +50,7 @@ from introspective_dqn.factories import Members, make_shaping, schedule_rho
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.qfunctions.mlp import MLPQ
 from introspective_dqn.runners.harness import Job, RunContext
+from introspective_dqn.shaping import shaping_reward
 from introspective_dqn.similarity import EmbeddingSimilarity
 from introspective_dqn.transforms import SHAPED_REWARD, SHAPING, BatchIntrospectiveShaping, TakenShapingStream
 
@@ -97,6 +101,13 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
                                            q_fn=lambda obs: learner.q_values(learner.params.data, obs))
         if sh.next_action == "taken":
             stream = TakenShapingStream(a.gamma)
+    if sh.shape_at == "sample" and potential is not None:
+        def sample_shaping(obs, action, next_obs, terminated):
+            """F of replayed transitions under the queue of now (not of their collection)."""
+            best = learner.q_values(learner.params.data, next_obs).argmax(-1)
+            return shaping_reward(potential.phi(obs, action), potential.phi(next_obs, best), a.gamma, terminated)
+
+        learner.shaping_fn = sample_shaping
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
     episode = MemberEpisodeSums(P)
 
@@ -136,7 +147,7 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
             if stream is not None:
                 batch = stream.push(batch)
             env_reward = batch.get(("next", "reward"))
-            if potential is not None:
+            if potential is not None and sh.shape_at == "collection":
                 batch.set(("next", "reward"), batch.get(("next", SHAPED_REWARD)))
             episode.record(ctx, cfg, potential, members, batch, env_reward, dev)
             learner.extend(batch)

@@ -244,3 +244,28 @@ def test_bad_input_is_refused():
         pop.extend(transitions(2, 5).exclude(("next", "terminated")))
     with pytest.raises(ValueError, match="impl"):
         PopulationDQNLearner(cfg(), nets(2), A, 1000, [0, 1], impl="jit")
+
+
+def test_sample_time_shaping_is_the_loss_on_rewards_plus_f():
+    """``shaping_fn`` (shaping.shape_at=sample): the loss of a sample equals the plain loss of the
+    same sample whose rewards are r + F, F computed from the sample's own (s, a, s', terminated)."""
+    P, a = 2, cfg()
+    pop = PopulationDQNLearner(a, nets(P, seed=5), A, frames=1000, seeds=[0, 1])
+    pop.extend(transitions(P, 64, seed=6))
+    sample = pop.sample()
+    seen = {}
+
+    def f(obs, action, next_obs, terminated):
+        seen["shapes"] = (obs.shape, action.shape, next_obs.shape, terminated.shape)
+        return obs[..., 0] * 0.5 - next_obs[..., 1] * (~terminated)
+
+    pop.shaping_fn = f
+    shaped = pop.loss(sample)
+    assert seen["shapes"] == ((P, a.batch_size, OBS), (P, a.batch_size), (P, a.batch_size, OBS), (P, a.batch_size))
+    pop.shaping_fn = None
+    moved = sample.clone()
+    nxt = moved["next"]
+    moved["next", "reward"] = nxt["reward"] + f(moved["observation"], moved["action"], nxt["observation"],
+                                                nxt["terminated"].squeeze(-1)).unsqueeze(-1)
+    assert torch.equal(shaped, pop.loss(moved))
+    assert not torch.equal(shaped, pop.loss(sample))

@@ -32,8 +32,9 @@ def rows(path, member=None):
 
 
 @pytest.mark.parametrize("shaping", [["shaping=none"], ["shaping=introspective", "similarity=raw"],
+                                     ["shaping=introspective", "similarity=raw", "shaping.shape_at=sample"],
                                      ["shaping=introspective", "similarity=embedding"]],
-                         ids=["none", "raw", "embedding"])
+                         ids=["none", "raw", "raw_sample_time_F", "embedding"])
 def test_member_k_equals_the_one_member_run_of_seed_s_plus_k(tmp_path, cfg_factory, shaping):
     pop = cfg_factory(*FAST, *shaping, "seed=7", "population=3")
     summary = run_training(pop, str(tmp_path / "pop"))
@@ -125,3 +126,29 @@ def test_the_replay_gets_each_members_own_trajectory_in_time_order(cfg_factory, 
     # within a member, s_{t+1} of a non-final step is the next step's s
     cont = ~done[:, :-1, 0]
     assert torch.equal(nxt[:, :-1][cont], obs[:, 1:][cont])
+
+
+def test_sample_time_shaping_replays_the_env_reward(tmp_path, cfg_factory):
+    """shape_at=sample stores r (F is added at each sample), collection stores r + F."""
+    from introspective_dqn.learners.dqn_population import PopulationDQNLearner
+
+    stored = {}
+    orig = PopulationDQNLearner.extend
+
+    def spy(self, batch):
+        stored.setdefault(self.shaping_fn is None, []).append(batch["next", "reward"].clone())
+        return orig(self, batch)
+
+    PopulationDQNLearner.extend = spy
+    try:
+        for at in ("collection", "sample"):
+            run_training(cfg_factory(*FAST, "shaping=introspective", "similarity=raw", f"shaping.shape_at={at}",
+                                     "seed=0", "population=2", "train.frames=600"), str(tmp_path / at))
+    finally:
+        PopulationDQNLearner.extend = orig
+    collection, sample = torch.cat(stored[True], 1), torch.cat(stored[False], 1)
+    assert torch.equal(sample, torch.ones_like(sample))  # CartPole's reward
+    assert not torch.equal(collection, torch.ones_like(collection))
+    with pytest.raises(ConfigError, match="agent.learner=stacked"):
+        run_training(cfg_factory("agent=dqn", "qfunction=mlp", "shaping=introspective", "shaping.shape_at=sample"),
+                     str(tmp_path / "torchrl"))
