@@ -1,13 +1,16 @@
 """DQN frames/s: unshaped vs introspective (raw and embedding similarity) at queue capacity C.
 
-    python benchmarks/bench_dqn.py [--frames 15000] [--capacity 10000] [--repeats 1]
+    python benchmarks/bench_dqn.py [--frames 15000] [--capacity 10000] [--repeats 1] [--population P]
 
 With ``--repeats N`` the cases run round-robin N times and each case's best run counts.
 
 Each case runs the real ``train_dqn`` loop (collector, transform, replay, DQNLoss) on
 CartPole-v1 with one thread; learning starts at a third of the run so both sampling and
 training are timed.  Targets (issue 4): raw ≤ 1.15× and embedding ≤ 1.3× the unshaped
-time.  ``--env-steps`` also times one-step-per-member TorchRL env stepping for the neural
+time.  ``--population P`` (issue 15) adds the stacked learner (``agent.learner=stacked``) with P
+members per process: its aggregate frames/s (P × frames / wall) against one member of the TorchRL
+learner and one of the stacked learner (target: ≥ 4× at P = 8, unshaped), and its shaping overheads
+at P (targets as above).  ``--env-steps`` also times one-step-per-member TorchRL env stepping for the neural
 Q(λ): ``step_and_maybe_reset`` directly vs a ``Collector`` with ``frames_per_batch=P``.
 """
 
@@ -26,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 from introspective_dqn.config import register_configs, to_object  # noqa: E402
-from introspective_dqn.runners.dqn import train_dqn  # noqa: E402
+from introspective_dqn.runners import run_training  # noqa: E402
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 CASES = {
@@ -36,19 +39,21 @@ CASES = {
 }
 
 
-def run_case(overrides: list[str], frames: int, capacity: int) -> float:
+def run_case(overrides: list[str], frames: int, capacity: int, population: int = 1) -> float:
+    """Aggregate frames/s (all members) of one run."""
     register_configs()
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = to_object(compose("config", overrides=[
             "agent=dqn", "qfunction=mlp", f"train.frames={frames}", f"agent.learning_starts={frames // 3}",
-            f"shaping.capacity={capacity}", "logging.progress=false", "logging.tensorboard=false", *overrides]))
+            f"shaping.capacity={capacity}", "logging.progress=false", "logging.tensorboard=false",
+            f"population={population}", *overrides]))
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        res = train_dqn(cfg, d)
+        res = run_training(cfg, d)
         wall = time.perf_counter() - t0
     print(f"    sampling {res['time_sampling']:.1f}s training {res['time_training']:.1f}s "
           f"refreshes {res['embedding_refreshes']}", flush=True)
-    return frames / wall
+    return population * frames / wall
 
 
 def bench_env_steps(P: int = 4, steps: int = 2000) -> None:
@@ -79,22 +84,42 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=15000)
     ap.add_argument("--capacity", type=int, default=10000)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--population", type=int, default=None,
+                    help="also time the stacked learner with this many members per process")
     ap.add_argument("--env-steps", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    runs: dict[str, list[float]] = {name: [] for name in CASES}
-    for r in range(args.repeats):  # round robin, so that a slow phase of a shared machine hits every case
+    cases = {name: (ov, 1) for name, ov in CASES.items()}
+    P = args.population
+    if P is not None:
+        cases["unshaped stacked P=1"] = (["shaping=none", "agent.learner=stacked"], 1)
         for name, ov in CASES.items():
-            print(f"{name} (C={args.capacity}, {args.frames} frames, repeat {r + 1}/{args.repeats})", flush=True)
-            runs[name].append(run_case(ov, args.frames, args.capacity))
+            cases[f"{name} stacked P={P}"] = ([*ov, "agent.learner=stacked"], P)
+    runs: dict[str, list[float]] = {name: [] for name in cases}
+    for r in range(args.repeats):  # round robin, so that a slow phase of a shared machine hits every case
+        for name, (ov, n) in cases.items():
+            print(f"{name} (C={args.capacity}, {args.frames} frames per member, repeat {r + 1}/{args.repeats})",
+                  flush=True)
+            runs[name].append(run_case(ov, args.frames, args.capacity, n))
             print(f"  {runs[name][-1]:.0f} frames/s", flush=True)
     fps = {name: max(v) for name, v in runs.items()}  # best of the repeats: the least disturbed run
-    print("frames/s (best of repeats): " + ", ".join(f"{k} {v:.0f}" for k, v in fps.items()))
-    base = fps["unshaped"]
-    for name in list(CASES)[1:]:
-        target = 1.15 if name.endswith("raw") else 1.3
-        ratio = base / fps[name]
-        print(f"time ratio {name} / unshaped = {ratio:.2f}x (target <= {target}x): {'OK' if ratio <= target else 'MISS'}")
+    print("frames/s (all members, best of repeats): " + ", ".join(f"{k} {v:.0f}" for k, v in fps.items()))
+
+    def overheads(base: str, suffix: str = "") -> None:
+        for name in list(CASES)[1:]:
+            target = 1.15 if name.endswith("raw") else 1.3
+            ratio = fps[base] / fps[name + suffix]
+            print(f"time ratio {name + suffix} / {base} = {ratio:.2f}x (target <= {target}x): "
+                  f"{'OK' if ratio <= target else 'MISS'}")
+
+    overheads("unshaped")
+    if P is not None:
+        mine = fps[f"unshaped stacked P={P}"]
+        for ref in ("unshaped", "unshaped stacked P=1"):
+            ratio = mine / fps[ref]
+            print(f"aggregate frames/s, unshaped stacked P={P} / {ref} = {ratio:.2f}x (target >= 4x at P=8): "
+                  f"{'OK' if ratio >= 4 else 'MISS'}")
+        overheads(f"unshaped stacked P={P}", f" stacked P={P}")
     if args.env_steps:
         bench_env_steps()
 
