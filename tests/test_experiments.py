@@ -143,10 +143,11 @@ def test_preset_composes_for_every_condition(preset):
     base = ["+experiment=" + preset]
     cfg = _compose(base)
     tile = cfg.agent.name == "q_lambda" and cfg.qfunction.name == "tile"
-    if tile:  # the tile Q(lambda) presets batch their conditions with the population launcher
-        assert cfg.hydra.launcher._target_.endswith("PopulationLauncher"), "tile presets default to population"
+    stacked = cfg.agent.name == "dqn" and cfg.agent.learner == "stacked"
+    if tile or stacked:  # batchable presets batch their conditions' seeds with the population launcher
+        assert cfg.hydra.launcher._target_.endswith("PopulationLauncher"), "batchable presets default to population"
     else:
-        assert cfg.hydra.launcher._target_.endswith("JoblibLauncher"), "TorchRL presets default to joblib"
+        assert cfg.hydra.launcher._target_.endswith("JoblibLauncher"), "TorchRL one-member presets default to joblib"
         assert cfg.hydra.launcher.n_jobs == 2
     conditions = _conditions(cfg)
     assert len(conditions) >= 2, f"{preset}: hydra.sweeper.params must sweep at least 2 conditions"

@@ -8,17 +8,19 @@
 # DQN settings: conf/agent/dqn.yaml and conf/qfunction/mlp.yaml (CleanRL's). Introspective
 # shaping: conf/shaping/introspective.yaml (rho 0.2), raw-state similarity. train.episodes is
 # null so that the step budget alone ends the run.
-# Seeds: agent=dqn trains one member per process (population=1), so the seeds are jobs:
-# seed=range(0,30) x 2 conditions = 60 jobs on 2 joblib workers. Cost: a DQN job ran at ~250
-# env steps/s on this (loaded) machine, so 100k steps is ~7 min: ~3.5 h for the 60 jobs on 2 cores. (With a population-batched path
-# the seeds would come from population instead; never combine population > 1 with a seed sweep.)
+# Seeds: the jobs are seeds x conditions (population=1 each) on the stacked learner
+# (agent.learner=stacked), and hydra/launcher=population trains each condition's 30 seeds as one
+# population of 30 in one process (2 processes at a time): job (condition, seed s) writes the rows
+# of a population=1 run with seed=s, whichever launcher runs it. A job with the TorchRL one-member
+# learner (agent.learner=torchrl, the README's 5-seed figures) runs alone: ~7 min per 100k steps.
+# Never combine population > 1 with a seed sweep (overlapping seeds).
 defaults:
   - override /env: cartpole
   - override /agent: dqn
   - override /qfunction: mlp
   - override /shaping: introspective
   - override /similarity: raw
-  - override /hydra/launcher: joblib2
+  - override /hydra/launcher: population
   - _self_
 
 env:
@@ -26,6 +28,8 @@ env:
 train:
   episodes: null
   frames: 100000
+agent:
+  learner: stacked
 seed: 0
 population: 1
 demos: null

@@ -52,7 +52,12 @@ from introspective_dqn.qfunctions.mlp import MLPQ
 from introspective_dqn.runners.harness import Job, RunContext
 from introspective_dqn.shaping import shaping_reward
 from introspective_dqn.similarity import EmbeddingSimilarity
-from introspective_dqn.transforms import SHAPED_REWARD, SHAPING, BatchIntrospectiveShaping, TakenShapingStream
+from introspective_dqn.transforms import (
+    SHAPED_REWARD,
+    SHAPING,
+    BatchIntrospectiveShaping,
+    TakenShapingStream,
+)
 
 __all__ = ["train_dqn_population", "MemberEpisodeSums"]
 
