@@ -152,3 +152,15 @@ def test_sample_time_shaping_replays_the_env_reward(tmp_path, cfg_factory):
     with pytest.raises(ConfigError, match="agent.learner=stacked"):
         run_training(cfg_factory("agent=dqn", "qfunction=mlp", "shaping=introspective", "shaping.shape_at=sample"),
                      str(tmp_path / "torchrl"))
+
+
+@pytest.mark.parametrize("shaping", [["shaping=none"], ["shaping=introspective", "similarity=raw"]], ids=["none", "raw"])
+def test_neural_q_lambda_member_k_equals_the_one_member_run(tmp_path, cfg_factory, shaping):
+    """The other neural path (agent=q_lambda qfunction=mlp, vmapped over members) keeps the same
+    property: member k of a seed=s population is the population=1 run of seed s+k."""
+    common = ["agent=q_lambda", "qfunction=mlp", "train.episodes=12", "logging.progress=false",
+              "logging.tensorboard=false", *shaping]
+    run_training(cfg_factory(*common, "seed=4", "population=3"), str(tmp_path / "pop"))
+    for k in (0, 2):
+        run_training(cfg_factory(*common, f"seed={4 + k}", "population=1"), str(tmp_path / f"one{k}"))
+        assert rows(tmp_path / "pop", member=k) == rows(tmp_path / f"one{k}"), f"member {k}"
