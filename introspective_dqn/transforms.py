@@ -46,6 +46,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
+from introspective_dqn.similarity import EmbeddingSimilarity
 
 __all__ = ["IntrospectiveShaping", "BatchIntrospectiveShaping", "taken_shaping", "TakenShapingStream"]
 
@@ -53,6 +54,9 @@ PHI = "phi"
 PHI_NEXT = "phi_next"
 SHAPING = "shaping"
 SHAPED_REWARD = "shaped_reward"
+#: the fewest steps a batched Φ query gets (shorter batches are zero-padded): MKL rounds the rows
+#: of a 5-11 row GEMM differently for one batch than for several (docs/deviations.md)
+MIN_QUERY_STEPS = 16
 
 
 class IntrospectiveShaping(Transform):
@@ -188,9 +192,11 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
     offered to the queue when it ends, Φ of its last step computed before that.  Instead of
     one Φ query per env step it processes a ``[..., T]`` batch (time last, the env batch
     flattened into members) in *rounds*: round k covers, for every sub-env, the steps
-    between its k-th and (k+1)-th episode end in the batch; each round is one Φ query of all
-    T steps, one :meth:`~introspective_dqn.shaping.IntrospectionRecorder.record_steps` and
-    one ``end_episodes``.  A batch with no episode end is one round, so the Python loop runs
+    between its k-th and (k+1)-th episode end in the batch; round 0 is one Φ query of all
+    members' T steps, round k > 0 one query of the members with steps in it (whose queues just
+    changed; ``phi_rows``), each with one
+    :meth:`~introspective_dqn.shaping.IntrospectionRecorder.record_steps` and one
+    ``end_episodes``.  A batch with no episode end is one round, so the Python loop runs
     over episode ends (usually 0-2 per batch), never over steps, and the queue's keys are
     read once per round instead of once per step (measured in ``benchmarks/bench_dqn.py``).
 
@@ -216,15 +222,40 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
         done = term | trunc
         seg = torch.cumsum(done, 1) - done.long()  # episode ends before step t, per sub-env
         n_rounds = int(seg[:, -1].max()) + 1
+        # queries padded to MIN_QUERY_STEPS steps: the GEMMs behind Φ (and an MLP's â) then round
+        # a member's rows the same whatever the number of members queried with it
+        pad = max(0, MIN_QUERY_STEPS - T)
+        obs_q, act_q, nobs_q = (torch.cat([x, x.new_zeros(P, pad, *x.shape[2:])], 1) if pad else x
+                                for x in (obs, act, nobs))
+
+        # an embedding similarity embeds queries with every member's snapshot: it takes all members
+        by_rows = not isinstance(getattr(self.potential, "similarity", None), EmbeddingSimilarity)
+
+        def phi_of(rows, o, a):  # Φ [R, T] of the members ``rows`` (None: all) under their queues now
+            if rows is None:
+                return self.potential.phi(o, a)[:, :T]
+            return self.potential.phi_rows(rows, o.index_select(0, rows), a.index_select(0, rows))[:, :T]
+
+        greedy = self.next_action == "greedy"
+        boot = None
         phi = torch.zeros(P, T, device=obs.device)
         phi_next = torch.zeros(P, T, device=obs.device)
-        greedy = self.next_action == "greedy"
         for k in range(n_rounds):  # over episode boundaries, never over steps
             in_k = seg == k
-            phi = torch.where(in_k, self.potential.phi(obs, act), phi)
+            # round 0 queries every member; round k > 0 only those with steps in it, which are
+            # exactly the members whose queue changed at the end of round k - 1
+            rows = None if k == 0 or not by_rows else torch.nonzero(in_k.any(1)).squeeze(1)
+            if rows is not None and rows.numel() == 0:
+                continue
+            sub = (lambda x: x) if rows is None else (lambda x: x.index_select(0, rows))
+            new = torch.where(sub(in_k), phi_of(rows, obs_q, act_q), sub(phi))
+            phi = new if rows is None else phi.index_copy(0, rows, new)
             need = in_k & ~term & (torch.ones_like(trunc) if greedy else trunc)
             if greedy or bool(need.any()):  # Φ(s', â), before this round's episodes enter the queue
-                phi_next = torch.where(need, self.potential.phi(nobs, self._bootstrap_actions(nobs)), phi_next)
+                if boot is None or self.q_fn is None:  # â of q_fn does not depend on the queue
+                    boot = self._bootstrap_actions(nobs_q)
+                new = torch.where(sub(need), phi_of(rows, nobs_q, boot), sub(phi_next))
+                phi_next = new if rows is None else phi_next.index_copy(0, rows, new)
             if self.recorder is not None:
                 self.recorder.record_steps(obs, act, rew, in_k)  # Alg. 1 line 14
                 ends = (in_k & done).any(1)

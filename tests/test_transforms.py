@@ -136,7 +136,8 @@ def test_batch_postproc_equals_the_per_step_transform(next_action, num_envs, fra
     torch.testing.assert_close(a["action"], b["action"], rtol=0, atol=0)
     keys = [("next", "phi"), ("next", "phi_next")] + ([("next", "shaping")] if next_action == "greedy" else [])
     for key in keys:
-        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+        # float32 rounding of the log-domain GEMM: one query per step against a padded batch
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-5)
     assert (a["next", "phi"] != 0).any()
     for name in ("obs", "action", "q", "valid", "stamp"):
         torch.testing.assert_close(getattr(qa, name), getattr(qb, name), rtol=0, atol=0)

@@ -71,8 +71,8 @@ def test_embedding_refresh_every_n_updates(tmp_path, cfg_factory):
     assert res["embedding_refreshes"] == res["n_updates"] // 3
 
 
-def test_dqn_population_is_one_per_process(tmp_path, cfg_factory):
-    with pytest.raises(ConfigError, match="multirun"):
+def test_the_torchrl_learner_is_one_member_per_process(tmp_path, cfg_factory):
+    with pytest.raises(ConfigError, match="agent.learner=stacked"):
         train_dqn(cfg_factory("agent=dqn", "population=2", *QUIET), str(tmp_path))
 
 
