@@ -38,6 +38,7 @@ only sees one step later.  Two exact choices (``shaping.next_action``):
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import torch
 from tensordict import TensorDictBase
@@ -247,7 +248,7 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
             rows = None if k == 0 or not by_rows else torch.nonzero(in_k.any(1)).squeeze(1)
             if rows is not None and rows.numel() == 0:
                 continue
-            sub = (lambda x: x) if rows is None else (lambda x: x.index_select(0, rows))
+            sub = (lambda x: x) if rows is None else partial(torch.index_select, dim=0, index=rows)
             new = torch.where(sub(in_k), phi_of(rows, obs_q, act_q), sub(phi))
             phi = new if rows is None else phi.index_copy(0, rows, new)
             need = in_k & ~term & (torch.ones_like(trunc) if greedy else trunc)
