@@ -332,7 +332,11 @@ class EmbeddingSimilarity(Similarity):
     ``version`` (bumped by :meth:`refresh`) lets potentials notice a new snapshot.
     """
 
-    def __init__(self, embed: Callable[[Tensor], Tensor], bandwidth: float | None = None) -> None:
+    #: each member embeds with its own snapshot and bandwidth: queries of some members only take
+    #: ``member=`` (then ``embed`` must accept ``member=``, the rows' members)
+    per_member = True
+
+    def __init__(self, embed: Callable[..., Tensor], bandwidth: float | None = None) -> None:
         super().__init__()
         if bandwidth is not None and not bandwidth > 0:
             raise ValueError(f"EmbeddingSimilarity: bandwidth must be > 0 or None, got {bandwidth}")
@@ -351,8 +355,15 @@ class EmbeddingSimilarity(Similarity):
             self.bw = None
 
     @torch.no_grad()
-    def embed(self, x: Tensor) -> Tensor:
-        return self.embed_fn(x).to(torch.float32)
+    def embed(self, x: Tensor, member: Tensor | None = None) -> Tensor:
+        """``h(x)``: row r of ``x`` embedded by member r's snapshot, or by member ``member[r]``'s."""
+        if member is None:
+            return self.embed_fn(x).to(torch.float32)
+        try:
+            return self.embed_fn(x, member=member).to(torch.float32)
+        except TypeError as e:
+            raise ValueError("EmbeddingSimilarity: this embedding function embeds all members at once; "
+                             "queries of some members need embed(x, member=)") from e
 
     def update_bandwidth(self, h: Tensor, valid: Tensor | None = None) -> None:
         """Set the median-heuristic bandwidth from key embeddings, if not fixed and not yet set."""
@@ -362,9 +373,11 @@ class EmbeddingSimilarity(Similarity):
             return
         self.bw = median_bandwidth(h, valid)
 
-    def _inv_bw(self, h: Tensor) -> Tensor:
+    def _inv_bw(self, h: Tensor, member: Tensor | None = None) -> Tensor:
         bw = self.bw if self.bw is not None else torch.ones(1)
         bw = torch.nan_to_num(bw.to(h.device), nan=1.0)  # < 2 keys: any bandwidth (Φ uses <= 1 entry)
+        if member is not None and bw.numel() > 1:
+            bw = bw.index_select(0, member.to(bw.device))
         return (1.0 / bw)[:, None, None]
 
     def prepare_embedded(self, h: Tensor) -> tuple[Tensor, ...]:
@@ -388,14 +401,15 @@ class EmbeddingSimilarity(Similarity):
             inv = (inv if inv.numel() == 1 else inv.index_select(0, member))[:, None]
         return self._gauss.log_key_rows(h * inv, log_w, action, K)
 
-    def log_query(self, x: Tensor, action: Tensor, K: int) -> tuple[Tensor, Tensor]:
-        """:meth:`GaussianSimilarity.log_query` of the embedded queries ``h(x)``."""
-        h = self.embed(x)
-        return self._gauss.log_query(h * self._inv_bw(h), action, K)
+    def log_query(self, x: Tensor, action: Tensor, K: int, member: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """:meth:`GaussianSimilarity.log_query` of the embedded queries ``h(x)`` (``member``: the
+        rows' members, when they are not all members in order)."""
+        h = self.embed(x, member)
+        return self._gauss.log_query(h * self._inv_bw(h, member), action, K)
 
-    def from_keys(self, x: Tensor, keys: tuple[Tensor, ...]) -> Tensor:
-        h = self.embed(x)
-        return self._gauss.from_keys(h * self._inv_bw(h), keys)
+    def from_keys(self, x: Tensor, keys: tuple[Tensor, ...], member: Tensor | None = None) -> Tensor:
+        h = self.embed(x, member)
+        return self._gauss.from_keys(h * self._inv_bw(h, member), keys)
 
 
 class TileSimilarity(Similarity):

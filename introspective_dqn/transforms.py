@@ -229,8 +229,11 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
         obs_q, act_q, nobs_q = (torch.cat([x, x.new_zeros(P, pad, *x.shape[2:])], 1) if pad else x
                                 for x in (obs, act, nobs))
 
-        # an embedding similarity embeds queries with every member's snapshot: it takes all members
-        by_rows = not isinstance(getattr(self.potential, "similarity", None), EmbeddingSimilarity)
+        # an embedding similarity whose embedding function embeds all members at once takes them all
+        by_rows = self.__dict__.get("_by_rows")
+        if by_rows is None:
+            sim = getattr(self.potential, "similarity", None)
+            by_rows = self.__dict__["_by_rows"] = not isinstance(sim, EmbeddingSimilarity) or _embeds_rows(sim)
 
         def phi_of(rows, o, a):  # Φ [R, T] of the members ``rows`` (None: all) under their queues now
             if rows is None:
@@ -270,6 +273,16 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
             td.set(("next", SHAPING), f.reshape(out))
             td.set(("next", SHAPED_REWARD), (rew + f).reshape(out).to(td.get(("next", "reward")).dtype))
         return td
+
+
+def _embeds_rows(sim: EmbeddingSimilarity) -> bool:
+    """Whether the embedding function takes ``member=`` (embeds some members' rows)."""
+    import inspect
+
+    try:
+        return "member" in inspect.signature(sim.embed_fn).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def taken_shaping(traj: TensorDictBase, gamma: float) -> Tensor:

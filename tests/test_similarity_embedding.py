@@ -2,6 +2,7 @@
 
 import copy
 
+import pytest
 import torch
 
 from introspective_dqn.potential import EmbeddingQueuePotential, QueuePotential
@@ -154,3 +155,33 @@ def test_incremental_embeddings_with_rows_in_any_order():
                   torch.tensor([[True, True, True], [True, True, False], [True, True, True]]))
     torch.testing.assert_close(pot.embeddings()[q.valid], embed(q.obs)[q.valid])
     assert pot.n_full_embeds == 1
+
+
+def test_phi_rows_embeds_each_rows_own_member():
+    """phi_rows of some members equals phi's rows for them (each row embedded by its own
+    member's net and scaled by its own bandwidth), with the fast and the masked kernels; an
+    embedding function without ``member=`` is refused in one line."""
+    torch.manual_seed(2)
+    P, C, d = 4, 12, 4
+    weight = torch.randn(P, d, 6)
+
+    def embed(x, member=None):
+        w = weight if member is None else weight[member]
+        return torch.tanh(torch.bmm(x, w))
+
+    q = ExperienceQueue(C, d, P)
+    q.insert(torch.randn(P, 10, d), torch.randint(0, 2, (P, 10)), torch.rand(P, 10) + 0.5)
+    obs, act = torch.randn(P, 5, d), torch.randint(0, 2, (P, 5))
+    rows = torch.tensor([3, 1])
+    for log_domain in (True, False):
+        sim = EmbeddingSimilarity(embed)  # median bandwidth: one per member
+        pot = EmbeddingQueuePotential(q, sim, rho=torch.tensor([0.5, 1.0, 2.0, 4.0]), n_actions=2,
+                                      log_domain=log_domain)
+        full = pot.phi(obs, act)
+        got = pot.phi_rows(rows, obs[rows], act[rows])
+        torch.testing.assert_close(got, full[rows], rtol=1e-5, atol=1e-6)
+        assert (got > 0).any()
+    plain = EmbeddingQueuePotential(q, EmbeddingSimilarity(lambda x: torch.tanh(torch.bmm(x, weight))), rho=1.0)
+    plain.phi(obs, act)
+    with pytest.raises(ValueError, match="member="):
+        plain.phi_rows(rows, obs[rows], act[rows])

@@ -97,7 +97,8 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     similarity = snapshot = None
     if sh.name == "introspective" and cfg.similarity.name == "embedding":
         snapshot = learner.params.data.clone()  # h(s) of each member under its last synced parameters
-        similarity = EmbeddingSimilarity(lambda x: learner.embed(snapshot, x), bandwidth=cfg.similarity.bandwidth)
+        similarity = EmbeddingSimilarity(lambda x, member=None: learner.embed(
+            snapshot if member is None else snapshot[member], x), bandwidth=cfg.similarity.bandwidth)
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, dev, similarity=similarity,
                                               members=members)
     shaper = stream = None
