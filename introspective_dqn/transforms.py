@@ -223,17 +223,19 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
         done = term | trunc
         seg = torch.cumsum(done, 1) - done.long()  # episode ends before step t, per sub-env
         n_rounds = int(seg[:, -1].max()) + 1
-        # queries padded to MIN_QUERY_STEPS steps: the GEMMs behind Φ (and an MLP's â) then round
-        # a member's rows the same whatever the number of members queried with it
-        pad = max(0, MIN_QUERY_STEPS - T)
-        obs_q, act_q, nobs_q = (torch.cat([x, x.new_zeros(P, pad, *x.shape[2:])], 1) if pad else x
-                                for x in (obs, act, nobs))
-
         # an embedding similarity whose embedding function embeds all members at once takes them all
+        sim = getattr(self.potential, "similarity", None)
+        embedded = isinstance(sim, EmbeddingSimilarity)
         by_rows = self.__dict__.get("_by_rows")
         if by_rows is None:
-            sim = getattr(self.potential, "similarity", None)
-            by_rows = self.__dict__["_by_rows"] = not isinstance(sim, EmbeddingSimilarity) or _embeds_rows(sim)
+            by_rows = self.__dict__["_by_rows"] = not embedded or _embeds_rows(sim)
+        # queries padded to MIN_QUERY_STEPS steps: the GEMMs behind Φ (and an MLP's â) then round
+        # a member's rows the same whatever the number of members queried with it.  Not with an
+        # embedding similarity: its Φ GEMM is 12x raw's (H + 3 = 87 columns, not d + 3 = 7), the
+        # padding would add 60 % to it, and its queue's slot order already rounds P-dependently
+        pad = 0 if embedded else max(0, MIN_QUERY_STEPS - T)
+        obs_q, act_q, nobs_q = (torch.cat([x, x.new_zeros(P, pad, *x.shape[2:])], 1) if pad else x
+                                for x in (obs, act, nobs))
 
         def phi_of(rows, o, a):  # Φ [R, T] of the members ``rows`` (None: all) under their queues now
             if rows is None:
