@@ -28,7 +28,16 @@ def test_each_job_of_a_population_writes_the_rows_of_its_own_run(tmp_path, cfg_f
     for i, job in enumerate(jobs):
         alone = tmp_path / f"alone{i}"
         summary = run_training(job.cfg, str(alone))
-        assert rows(tmp_path / f"job{i}") == rows(alone), f"job {i}"
+        got, want = rows(tmp_path / f"job{i}"), rows(alone)
+        if "shaping=rlfd" in extra:
+            # RLfD's keys are the demos, shared by all members: one [P·B, d+2] x [d+2, C] GEMM, whose
+            # rows MKL rounds by M = P·B on some CPUs (AMD EPYC: M = 5-11 differ from M = 1-3 and
+            # >= 12; docs/deviations.md). The episodes are the same; Φ agrees to float32 rounding.
+            assert [{**r, "shaped_return": None} for r in got] == [{**r, "shaped_return": None} for r in want]
+            for g, w in zip(got, want, strict=True):
+                assert float(g["shaped_return"]) == pytest.approx(float(w["shaped_return"]), rel=1e-6), f"job {i}"
+        else:
+            assert got == want, f"job {i}"
         assert summaries[i]["mean_last100_length"] == summary["mean_last100_length"]
     ckpt = load_checkpoint(tmp_path / "group")
     assert ckpt["finished"] and [j["out_dir"] for j in ckpt["jobs"]] == [j.out_dir for j in jobs]
