@@ -40,6 +40,8 @@ def run_training(cfg: Config, out_dir: str, stop_after: int | None = None, jobs=
 
     ``jobs``: several jobs trained as one population (tile Q(λ) only; see
     :func:`~introspective_dqn.runners.q_lambda.train_q_lambda`)."""
+    if cfg.shaping.shape_at != "collection" and not stacked_dqn(cfg):
+        raise ConfigError("shaping.shape_at=sample needs agent=dqn agent.learner=stacked (a replay buffer)")
     if jobs is not None:
         if not is_batchable(cfg):
             raise ConfigError(f"agent={cfg.agent.name} qfunction={cfg.qfunction.name} runs one job per population")

@@ -152,6 +152,8 @@ def test_sample_time_shaping_replays_the_env_reward(tmp_path, cfg_factory):
     with pytest.raises(ConfigError, match="agent.learner=stacked"):
         run_training(cfg_factory("agent=dqn", "qfunction=mlp", "shaping=introspective", "shaping.shape_at=sample"),
                      str(tmp_path / "torchrl"))
+    with pytest.raises(ConfigError, match="agent.learner=stacked"):  # Q(λ) has no replay: refused, not ignored
+        run_training(cfg_factory("shaping=introspective", "shaping.shape_at=sample"), str(tmp_path / "q_lambda"))
 
 
 @pytest.mark.parametrize("shaping", [["shaping=none"], ["shaping=introspective", "similarity=raw"]], ids=["none", "raw"])
