@@ -256,8 +256,19 @@ class ShapingConfig:
     #: queue at collection time, stored with the transition; sample: F = γΦ(s', â)(1 − terminal)
     #: − Φ(s, a) under the current queue at each replay sample (â greedy under the online net)
     shape_at: str = "collection"
+    #: the γ of F = γΦ(s′, a′) − Φ(s, a); null: the agent's γ (the only choice that keeps the
+    #: optimal policy, Ng et al. 1999). An ablation knob: 1.0 drops the −(1 − γ)Φ(s, a) that
+    #: F adds per step when γ < 1
+    gamma: float | None = None
+    #: introspective Φ's scale: none (eq. 4) | q_range (eq. 4 divided by the member's queue q
+    #: range, max q − min q over its entries, so Φ stays within about ρ whatever the returns' scale)
+    normalize: str = "none"
 
     def __post_init__(self):
+        _check(self.gamma is None or 0.0 <= self.gamma <= 1.0, f"shaping.gamma must be in [0, 1] or null, got {self.gamma}")
+        _check(self.normalize in ("none", "q_range"), f"shaping.normalize must be none|q_range, got {self.normalize}")
+        _check(self.normalize == "none" or self.name != "rlfd",
+               f"shaping.normalize={self.normalize} is for shaping=introspective (RLfD's Φ has no q)")
         _check(self.shape_at in ("collection", "sample"),
                f"shaping.shape_at must be collection|sample, got {self.shape_at}")
         _check(self.name in ("none", "introspective", "rlfd"),
@@ -271,6 +282,10 @@ class ShapingConfig:
         _check(self.rho_end >= 0.0, f"shaping.rho_end must be >= 0, got {self.rho_end}")
         _check(self.rho_decay_episodes >= 1, f"shaping.rho_decay_episodes must be >= 1, got {self.rho_decay_episodes}")
 
+    def f_gamma(self, agent_gamma):
+        """The γ of F: ``shaping.gamma`` if set, else the agent's (a float or the members' ``[P]`` γ)."""
+        return agent_gamma if self.gamma is None else float(self.gamma)
+
 
 @dataclass
 class SimilarityConfig:
@@ -283,11 +298,14 @@ class SimilarityConfig:
     bandwidth: float | None = None
     #: embedding: re-embed the queue every N gradient updates (None: at each target sync)
     refresh_every: int | None = None
+    #: embedding: a factor on the median-heuristic bandwidth (ignored with a fixed bandwidth)
+    bandwidth_scale: float = 1.0
 
     def __post_init__(self):
         _check(self.name in ("raw", "embedding", "tile"), f"similarity.name must be raw|embedding|tile, got {self.name}")
         _check(self.sigma is None or all(s > 0 for s in self.sigma), f"similarity.sigma must be > 0, got {self.sigma}")
         _check(self.bandwidth is None or self.bandwidth > 0, f"similarity.bandwidth must be > 0, got {self.bandwidth}")
+        _check(self.bandwidth_scale > 0, f"similarity.bandwidth_scale must be > 0, got {self.bandwidth_scale}")
         _check(self.refresh_every is None or self.refresh_every >= 1,
                f"similarity.refresh_every must be >= 1, got {self.refresh_every}")
 

@@ -210,4 +210,4 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
     max_len = cfg.env.max_steps if members is None else max(members.values(lambda c: c.env.max_steps))
     recorder = IntrospectionRecorder(queue, gamma, max_len=max_len, obs_dim=obs_dim)
     kind = EmbeddingQueuePotential if isinstance(similarity, EmbeddingSimilarity) else QueuePotential
-    return kind(queue, similarity, rho=rho, mode=sh.mode, n_actions=n_actions), queue, recorder
+    return kind(queue, similarity, rho=rho, mode=sh.mode, n_actions=n_actions, normalize=sh.normalize), queue, recorder

@@ -276,6 +276,9 @@ class QueuePotential:
         mode: ``"max_product"`` (eq. 4 as printed) or ``"nearest"`` (§3.2 text).
         max_elements: chunking budget, see the module docstring.
         log_domain: allow the log-domain fast path (module docstring); False forces the kernel.
+        normalize: ``"none"`` (eq. 4) or ``"q_range"``: Φ divided by each member's queue q
+            range (max q − min q over its valid entries; one distinct q: its magnitude), so
+            that Φ stays within about ρ whatever the returns' scale (an ablation, issue 14).
         n_actions: the env's number of actions, if known.  The fast path then sizes its
             action rows once and trusts every query action to lie in ``[0, n_actions)``
             (the learners' actions always do), which saves two ops per query; without it,
@@ -294,6 +297,7 @@ class QueuePotential:
         max_elements: int = DEFAULT_MAX_ELEMENTS,
         log_domain: bool = True,
         n_actions: int | None = None,
+        normalize: Literal["none", "q_range"] = "none",
     ) -> None:
         if not isinstance(queue, ExperienceQueue):
             raise ValueError(
@@ -312,6 +316,11 @@ class QueuePotential:
         if n_actions is not None and (isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1):
             raise ValueError(f"QueuePotential: n_actions must be a positive int or None, got {n_actions!r}")
         self.n_actions = n_actions
+        if normalize not in ("none", "q_range"):
+            raise ValueError(f"QueuePotential: normalize must be none|q_range, got {normalize!r}")
+        self.normalize = normalize
+        self._scale_key: tuple | None = None
+        self._scale: Tensor | None = None
         self.rho = rho
         self._cache_key: tuple | None = None
         self._keys: tuple[Tensor, ...] = ()
@@ -335,6 +344,22 @@ class QueuePotential:
         if col is None or col.device != phi.device:
             return _apply_rho(phi, self._rho)
         return phi * col
+
+    def _normalized(self, phi: Tensor, rows: Tensor | None = None) -> Tensor:
+        """``phi`` divided by the members' queue q range (``normalize="q_range"``), else ``phi``."""
+        if self.normalize == "none":
+            return phi
+        q = self.queue
+        key = (q.version, q.q.data_ptr(), q.q.device)
+        if key != self._scale_key or self._scale is None:
+            hi = q.q.masked_fill(~q.valid, float("-inf")).amax(-1)
+            lo = q.q.masked_fill(~q.valid, float("inf")).amin(-1)
+            span = hi - lo
+            span = torch.where(span > 0, span, hi.abs())  # one distinct q: its magnitude; empty: inf
+            self._scale = torch.where(span > 0, 1.0 / span, 1.0).to(torch.float32)[:, None]
+            self._scale_key = key
+        scale = self._scale if rows is None else self._scale.index_select(0, rows)
+        return phi * scale.to(phi.device)
 
     def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
         q = self.queue
@@ -448,12 +473,12 @@ class QueuePotential:
         _check_query("QueuePotential.phi", obs, action, self.queue.population, self.queue.obs_dim)
         fast = self._prepared_fast()
         if fast is not None:
-            return self._times_rho(self._phi_fast(fast, obs, action))
+            return self._normalized(self._times_rho(self._phi_fast(fast, obs, action)))
         keys, penalty = self._prepared()
         out = masked_max_potential(
             self.similarity, obs, keys, penalty, self.queue.q, action, self.mode, self.max_elements
         )
-        return _apply_rho(out, self._rho)
+        return self._normalized(_apply_rho(out, self._rho))
 
     @torch.no_grad()
     def phi_rows(self, rows: Tensor, obs: Tensor, action: Tensor) -> Tensor:
@@ -467,15 +492,16 @@ class QueuePotential:
             out = self._phi_fast(fast.index_select(0, rows), obs, action, rows)
             col = self._rho_col
             if col is not None and col.device == out.device:
-                return out * col.index_select(0, rows)
-            return _apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho)
+                return self._normalized(out * col.index_select(0, rows), rows)
+            return self._normalized(_apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor)
+                                               else self._rho), rows)
         rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
         keys, penalty = self._prepared()
         keys = tuple(k.index_select(0, rows) for k in keys)
         penalty = penalty.index_select(0, rows) if penalty.shape[0] > 1 else penalty
         out = masked_max_potential(self.similarity, obs, keys, penalty, self.queue.q.index_select(0, rows),
                                    action, self.mode, self.max_elements, rows if getattr(self.similarity, "per_member", False) else None)
-        return _apply_rho(out, rho)
+        return self._normalized(_apply_rho(out, rho), rows)
 
     __call__ = phi
     forward = phi

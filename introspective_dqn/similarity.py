@@ -322,6 +322,9 @@ class EmbeddingSimilarity(Similarity):
         bandwidth: isotropic ``bw`` (> 0), or None for the median heuristic
             (per member: the median pairwise distance of the keys' embeddings,
             :func:`median_bandwidth`), re-estimated at every refresh.
+        bandwidth_scale: a factor on the median heuristic's bandwidth (1: the heuristic
+            itself; an ablation knob for Φ's locality in embedding space). Not used with a
+            fixed ``bandwidth``.
 
     ``prepare_keys`` / ``from_keys`` follow the :class:`Similarity` protocol on
     raw observations (keys and queries are embedded with the same snapshot), so it
@@ -336,10 +339,14 @@ class EmbeddingSimilarity(Similarity):
     #: ``member=`` (then ``embed`` must accept ``member=``, the rows' members)
     per_member = True
 
-    def __init__(self, embed: Callable[..., Tensor], bandwidth: float | None = None) -> None:
+    def __init__(self, embed: Callable[..., Tensor], bandwidth: float | None = None,
+                 bandwidth_scale: float = 1.0) -> None:
         super().__init__()
         if bandwidth is not None and not bandwidth > 0:
             raise ValueError(f"EmbeddingSimilarity: bandwidth must be > 0 or None, got {bandwidth}")
+        if not bandwidth_scale > 0:
+            raise ValueError(f"EmbeddingSimilarity: bandwidth_scale must be > 0, got {bandwidth_scale}")
+        self.bandwidth_scale = float(bandwidth_scale)
         object.__setattr__(self, "embed_fn", embed)  # not a submodule: the owner holds the network
         self.fixed_bandwidth = bandwidth
         self.bw: Tensor | None = None if bandwidth is None else torch.tensor([float(bandwidth)])
@@ -372,6 +379,8 @@ class EmbeddingSimilarity(Similarity):
         if self.bw is not None and not bool(torch.isnan(self.bw).any()):
             return
         self.bw = median_bandwidth(h, valid)
+        if self.bandwidth_scale != 1.0:
+            self.bw = self.bw * self.bandwidth_scale
 
     def _inv_bw(self, h: Tensor, member: Tensor | None = None) -> Tensor:
         bw = self.bw if self.bw is not None else torch.ones(1)

@@ -373,3 +373,27 @@ def test_per_member_sigma_must_match_the_population():
         QueuePotential(ExperienceQueue(5, 3, population=3), GaussianSimilarity(sigma=SIGMAS))
     with pytest.raises(ValueError, match="4 members, the population is 2"):
         DemonstrationPotential(torch.zeros(2, 5, 3), torch.zeros(2, 5, dtype=torch.long), GaussianSimilarity(sigma=SIGMAS))
+
+
+@pytest.mark.parametrize("log_domain", [True, False])
+def test_q_range_normalisation_divides_each_members_phi_by_its_queue_q_range(log_domain):
+    """shaping.normalize=q_range: Φ / (max q − min q) of the member's own valid entries; a member
+    with one entry divides by |q|; an empty queue stays 0 (issue 14's scale ablation)."""
+    queue = nonnegative_queue(P=4, n=(12, 5, 0, 1), zero_q=False)
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    plain = QueuePotential(queue, sim, rho=0.3, log_domain=log_domain)
+    norm = QueuePotential(queue, sim, rho=0.3, log_domain=log_domain, normalize="q_range")
+    obs, act = torch.randn(4, 6, 3), torch.randint(0, 3, (4, 6))
+    expect = []
+    for p in range(4):
+        q = queue.entries(p)[2]
+        span = float(q.max() - q.min()) if len(q) > 1 else (float(q.abs().max()) if len(q) else 1.0)
+        expect.append(plain.phi(obs, act)[p] / span)
+    torch.testing.assert_close(norm.phi(obs, act), torch.stack(expect))
+    rows = torch.tensor([3, 0])
+    torch.testing.assert_close(norm.phi_rows(rows, obs[rows], act[rows]), norm.phi(obs, act)[rows])
+    queue.insert(torch.randn(4, 2, 3), torch.randint(0, 3, (4, 2)), torch.full((4, 2), 500.0))  # the range follows the queue
+    q1 = queue.entries(1)[2]
+    torch.testing.assert_close(norm.phi(obs, act)[1], plain.phi(obs, act)[1] / float(q1.max() - q1.min()))
+    with pytest.raises(ValueError, match="normalize"):
+        QueuePotential(queue, sim, normalize="max")

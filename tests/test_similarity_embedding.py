@@ -185,3 +185,15 @@ def test_phi_rows_embeds_each_rows_own_member():
     plain.phi(obs, act)
     with pytest.raises(ValueError, match="member="):
         plain.phi_rows(rows, obs[rows], act[rows])
+
+
+def test_bandwidth_scale_multiplies_the_median_heuristic_only():
+    trunk, snap, sim, q, pot = setup()
+    scaled = EmbeddingSimilarity(snap, bandwidth_scale=2.5)
+    EmbeddingQueuePotential(q, scaled, rho=1.0).embeddings()
+    torch.testing.assert_close(scaled.bw, 2.5 * median_bandwidth(snap(q.obs), q.valid))
+    fixed = EmbeddingSimilarity(snap, bandwidth=0.7, bandwidth_scale=2.5)  # a fixed bandwidth is taken as given
+    EmbeddingQueuePotential(q, fixed, rho=1.0).embeddings()
+    torch.testing.assert_close(fixed.bw, torch.tensor([0.7]))
+    with pytest.raises(ValueError, match="bandwidth_scale"):
+        EmbeddingSimilarity(snap, bandwidth_scale=0.0)

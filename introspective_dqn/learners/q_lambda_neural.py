@@ -159,14 +159,15 @@ class TrunkSnapshot:
     the similarity (its cached entry embeddings are then stale).
     """
 
-    def __init__(self, agent: NeuralWatkinsQLambda, trunk: torch.nn.Module, bandwidth: float | None = None):
+    def __init__(self, agent: NeuralWatkinsQLambda, trunk: torch.nn.Module, bandwidth: float | None = None,
+                 bandwidth_scale: float = 1.0):
         self.agent = agent
         meta = copy.deepcopy(trunk).to("meta")
         self.params = {k: v.clone() for k, v in agent.member_module("trunk.").items()}
         embed = vmap(lambda p, x: functional_call(meta, p, (x,)))
         P = agent.population
         self.similarity = EmbeddingSimilarity(lambda x: embed(self.params, x.expand(P, *x.shape[1:])),
-                                              bandwidth=bandwidth)
+                                              bandwidth=bandwidth, bandwidth_scale=bandwidth_scale)
 
     def refresh(self) -> None:
         self.params.update({k: v.clone() for k, v in self.agent.member_module("trunk.").items()})

@@ -86,7 +86,8 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     similarity = snapshot_net = None
     if sh.name == "introspective" and cfg.similarity.name == "embedding":
         snapshot_net = copy.deepcopy(qnet[0].module).requires_grad_(False)  # h(s) under the last synced parameters
-        similarity = EmbeddingSimilarity(snapshot_net, bandwidth=cfg.similarity.bandwidth)
+        similarity = EmbeddingSimilarity(snapshot_net, bandwidth=cfg.similarity.bandwidth,
+                                         bandwidth_scale=cfg.similarity.bandwidth_scale)
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, dev, similarity=similarity)
     env = TransformedEnv(base_env)
     stream = shaper = None
@@ -95,9 +96,10 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
             return qnet(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["action_value"]
 
         # one Φ query per collector batch (and episode end) instead of one per env step
-        shaper = BatchIntrospectiveShaping(potential, recorder, a.gamma, n_actions, sh.next_action, q_fn=greedy_q)
+        shaper = BatchIntrospectiveShaping(potential, recorder, sh.f_gamma(a.gamma), n_actions, sh.next_action,
+                                           q_fn=greedy_q)
         if sh.next_action == "taken":
-            stream = TakenShapingStream(a.gamma)
+            stream = TakenShapingStream(sh.f_gamma(a.gamma))
     learner = DQNLearner(a, actor, base_env.action_spec, frames, dev)
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
 

@@ -57,6 +57,22 @@ CHECKPOINT_VERSION = 2
 _NOT_COMPARED = ("resume", "overwrite", "logging", "train", "threads")
 
 
+def with_new_defaults(saved: Any, now: Any) -> Any:
+    """A checkpoint's saved config (a dict) with the fields that a later version of the config
+    added, and that it therefore lacks, set to their defaults: a run resumes across such an
+    upgrade unless the new key was set to something else."""
+    if not (dataclasses.is_dataclass(now) and isinstance(saved, dict)):
+        return saved
+    out = dict(saved)
+    for f in dataclasses.fields(now):
+        if f.name in saved:
+            out[f.name] = with_new_defaults(saved[f.name], getattr(now, f.name))
+        elif f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            out[f.name] = asdict(default) if dataclasses.is_dataclass(default) else default
+    return out
+
+
 @dataclasses.dataclass
 class Job:
     """One Hydra job: its config (``population`` members, member k seeded ``seed + k``) and its run
@@ -340,7 +356,7 @@ class RunContext:
             raise UserError(f"{self.out_dir} holds a checkpoint of {len(saved_jobs)} jobs, not {len(self.jobs)}; "
                             "use another sweep directory")
         for job, saved_job in zip(self.jobs, saved_jobs, strict=True):
-            now, saved = asdict(job.cfg), saved_job["config"]
+            now, saved = asdict(job.cfg), with_new_defaults(saved_job["config"], job.cfg)
             for key in sorted(set(saved) | set(now)):
                 if key not in _NOT_COMPARED and saved.get(key) != now.get(key):
                     raise UserError(f"{self.out_dir} holds a checkpoint of a different run ({key} differs: "

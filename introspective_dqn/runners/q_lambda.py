@@ -119,7 +119,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
 
             # ALGO LOGIC: F = γ Φ(s', a') (1 − terminal) − Φ(s, a) and the record (s_t, a_t, r_t)
             phi_next, shaping = shape_step(potential, recorder, phi, obs, action, reward, next_obs, action_next,
-                                           gamma, term)
+                                           cfg.shaping.f_gamma(gamma), term)
 
             # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) (the trace is cut after an exploratory a'
             # and at episode end); a rebuilt emulator's step is no real transition

@@ -58,7 +58,8 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
     # ALGO LOGIC: shaping (queue, recorder, potential); embedding = the trunk under a parameter snapshot
     snapshot = similarity = None
     if cfg.shaping.name == "introspective" and cfg.similarity.name == "embedding":
-        snapshot = TrunkSnapshot(agent, models[0].trunk, bandwidth=cfg.similarity.bandwidth)
+        snapshot = TrunkSnapshot(agent, models[0].trunk, bandwidth=cfg.similarity.bandwidth,
+                                 bandwidth_scale=cfg.similarity.bandwidth_scale)
         similarity = snapshot.similarity
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, cpu, similarity=similarity)
     refresh_every = cfg.similarity.refresh_every or 500
@@ -101,7 +102,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
             q_next = agent.q_values(next_obs)
             action_next, exploratory = agent.act(q_next)
             phi_next, shaping = shape_step(potential, recorder, phi, obs, action, reward, next_obs, action_next,
-                                           a.gamma, term)
+                                           cfg.shaping.f_gamma(a.gamma), term)
             delta = agent.update(obs, action, reward, q_next.amax(-1), term, exploratory | done, shaping)
             if not bool(torch.isfinite(delta).all()):  # Q, θ, Φ or r diverged: stop, naming the member
                 ctx.check_finite(delta.abs(), agent.t)

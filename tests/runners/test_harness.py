@@ -97,3 +97,27 @@ def test_a_checkpoint_of_another_layout_is_refused_in_one_line(tmp_path, cfg_fac
     with pytest.raises(UserError, match="layout 1") as e:
         run_training(cfg_factory("population=2", *QUIET), str(tmp_path))
     assert "\n" not in str(e.value)
+
+
+def test_a_checkpoint_from_before_a_new_config_key_resumes_unless_the_key_is_set(tmp_path, cfg_factory):
+    """A run checkpointed by a version without ``shaping.gamma`` / ``shaping.normalize`` resumes
+    under this one at their defaults (the paper-scale studies outlive commits), and is refused
+    in one line when the new key is set to something else."""
+    from introspective_dqn.checkpoint import save_checkpoint
+    from introspective_dqn.config import UserError
+
+    args = ["shaping=introspective", "population=2", "train.episodes=60", *QUIET, "logging.tensorboard=false"]
+    run_training(cfg_factory(*args), str(tmp_path), stop_after=20)
+    ckpt = load_checkpoint(tmp_path)
+    for job in ckpt.get("jobs") or [{"config": ckpt["config"]}]:
+        for key in ("gamma", "normalize"):
+            del job["config"]["shaping"][key]
+    if "config" in ckpt:
+        for key in ("gamma", "normalize"):
+            ckpt["config"]["shaping"].pop(key, None)
+    save_checkpoint(str(tmp_path), ckpt)
+    with pytest.raises(UserError, match="shaping differs") as e:
+        run_training(cfg_factory(*args, "shaping.normalize=q_range"), str(tmp_path))
+    assert "\n" not in str(e.value)
+    res = run_training(cfg_factory(*args), str(tmp_path))
+    assert not res["stopped_early"] and load_checkpoint(tmp_path)["finished"]
