@@ -19,6 +19,11 @@ from introspective_dqn.analyze import load_sweep
 from introspective_dqn.stats import bootstrap_ci, welch_test
 
 
+def _p(p: float) -> str:
+    """A p-value as the tables print it: two decimals, or one significant digit below 0.01."""
+    return f"{p:.2f}" if p >= 0.01 else f"{p:.0e}"
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sweeps", nargs="+")
@@ -45,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
         for n in budgets:
             x = per[cond, n]
             lo, hi = bootstrap_ci(x, statistic="mean")
-            p = "" if cond == args.baseline else f"{welch_test(x, per[args.baseline, n]).p:.2f}"
+            p = "" if cond == args.baseline else _p(welch_test(x, per[args.baseline, n]).p)
             row.append(f"{x.mean():.1f} ± {x.std(ddof=1):.1f} [{lo:.0f}, {hi:.0f}] | {p}")
         print(f"| `{cond}` | {len(per[cond, budgets[0]])} | " + " | ".join(row) + " |")
 

@@ -30,4 +30,5 @@ def test_window_means_and_welch(tmp_path):
     # baseline at 20k: per seed mean(20+s, 30+s, 40+s) = 30 + s -> 31.0 ± 1.0 over seeds 0..2; at 10k: 10
     assert "10.0 ± 0.0" in rows["`shaping=none`"] and "31.0 ± 1.0" in rows["`shaping=none`"]
     assert "301.0 ± 1.0" in rows["`shaping=introspective`"]
-    assert rows["`shaping=introspective`"].rstrip(" |").endswith("0.00")  # Welch p ~ 1e-6
+    p = float(rows["`shaping=introspective`"].rstrip(" |").rsplit("|", 1)[1])  # Welch p ~ 1e-6, not "0.00"
+    assert 0 < p < 1e-3
