@@ -1,7 +1,7 @@
 """DQN sample efficiency at fixed frame budgets, in the public anchors' terms (issue 4 / 6).
 
     python scripts/dqn_anchor.py SWEEP_DIR [SWEEP_DIR ...] [--at 50000 --at 100000] [--window 10000]
-        [--baseline shaping=none]
+        [--baseline shaping=none] [--seeds A:B]
 
 CleanRL and the SB3 zoo report DQN's episodic return "at N steps": the return of the episodes
 that end around step N. Here, per seed: the mean return of the episodes that end in
@@ -31,8 +31,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--window", type=int, default=10_000, help="env steps before each budget")
     ap.add_argument("--baseline", default="shaping=none")
     ap.add_argument("--ignore", action="append", default=["experiment", "train.*"])
+    ap.add_argument("--seeds", help="only the seeds A <= seed < B (A:B), e.g. a sweep's fresh seeds")
     args = ap.parse_args(argv)
     df = load_sweep(args.sweeps, ignore=args.ignore, progress=False)
+    if args.seeds:
+        try:
+            lo, hi = (int(v) for v in args.seeds.split(":"))
+        except ValueError:
+            sys.exit(f"dqn_anchor: error: --seeds must be A:B (integers), got {args.seeds!r}")
+        df = df[(df["seed"] >= lo) & (df["seed"] < hi)]
     budgets = args.at or [50_000, 100_000]
     conds = [args.baseline] + sorted(c for c in df["condition"].unique() if c != args.baseline)
     if args.baseline not in set(df["condition"]):

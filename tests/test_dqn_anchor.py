@@ -32,3 +32,12 @@ def test_window_means_and_welch(tmp_path):
     assert "301.0 ± 1.0" in rows["`shaping=introspective`"]
     p = float(rows["`shaping=introspective`"].rstrip(" |").rsplit("|", 1)[1])  # Welch p ~ 1e-6, not "0.00"
     assert 0 < p < 1e-3
+    # --seeds keeps seeds 1 and 2 only: per seed 30 + s -> 31.5 ± 0.7
+    res = subprocess.run([sys.executable, "scripts/dqn_anchor.py", str(tmp_path / "none"), str(tmp_path / "intro"),
+                          "--at", "20000", "--seeds", "1:3"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    rows = {line.split("|")[1].strip(): line for line in res.stdout.splitlines() if line.startswith("| `")}
+    assert "| 2 |" in rows["`shaping=none`"] and "31.5 ± 0.7" in rows["`shaping=none`"]
+    bad = subprocess.run([sys.executable, "scripts/dqn_anchor.py", str(tmp_path / "none"), "--seeds", "x"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--seeds must be A:B" in bad.stderr
