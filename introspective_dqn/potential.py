@@ -61,6 +61,7 @@ so member k's Φ is bitwise that of a one-member potential with member k's param
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
 import torch
@@ -78,6 +79,7 @@ __all__ = [
     "action_penalty_table",
     "DEFAULT_MAX_ELEMENTS",
     "EmbeddingQueuePotential",
+    "PhiTrace",
 ]
 
 #: Default budget for the ``[P, B, C]`` intermediates (elements per chunk).
@@ -85,6 +87,26 @@ DEFAULT_MAX_ELEMENTS = 1 << 20
 
 Mode = Literal["max_product", "nearest"]
 _MODES = ("max_product", "nearest")
+
+
+@dataclass
+class PhiTrace:
+    """What a fast-path Φ query leaves for :meth:`QueuePotential.phi_rows_update`: the log-domain
+    max ``best [R, B]`` before ρ and ``exp``, its maximising slot ``slot [R, B]``, the queue version
+    each row holds for (``version [R]``) and the rest of the potential's cache key."""
+
+    best: Tensor
+    slot: Tensor
+    version: Tensor
+    key: tuple
+
+    def rows(self, rows: Tensor) -> PhiTrace:
+        return PhiTrace(*(t.index_select(0, rows) for t in (self.best, self.slot, self.version)), self.key)
+
+    def put(self, rows: Tensor, part: PhiTrace) -> PhiTrace:
+        """This trace with ``rows`` replaced by ``part`` (the other rows keep theirs)."""
+        return PhiTrace(*(t.index_copy(0, rows, u) for t, u in ((self.best, part.best), (self.slot, part.slot),
+                                                                (self.version, part.version))), part.key)
 
 
 @runtime_checkable
@@ -451,21 +473,140 @@ class QueuePotential:
             self._rebuild_fast()
         return self._fast
 
-    def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor, rows: Tensor | None = None) -> Tensor:
+    def _fast_query(self, obs: Tensor, action: Tensor, rows: Tensor | None) -> tuple[Tensor, Tensor, Tensor | None]:
+        """The fast path's query rows ``x1 [R, B, D]``, ``|x_w|^2 [R, B]`` and, where query actions
+        are not trusted to lie in ``[0, K)``, the mask of those that do (the others get Φ = 0)."""
         K = self._fast_K
         trusted = self.n_actions == K  # every query action lies in [0, K) (the n_actions contract)
         a = action if trusted else action.clamp(min=0, max=K - 1)
         kw = {} if rows is None else _members_of(self.similarity, rows)
         x1, sq = self.similarity.log_query(obs, a, K, **kw)
-        P, B = a.shape
+        return x1, sq, None if trusted else a == action
+
+    def _fast_max(self, keys: Tensor, x1: Tensor, with_slot: bool = False) -> tuple[Tensor, Tensor | None]:
+        """``max_i x1 · keys_i`` over the C slots (log max g q + |x_w|^2/2), and its slot if asked."""
+        P, B = x1.shape[:2]
         C = keys.shape[-1]
         chunk = C if P * B * C <= self.max_elements else max(1, self.max_elements // max(1, P * B))
-        best = None
+        best = slot = None
         for start in range(0, C, chunk):  # one pass unless the [P, B, C] product exceeds max_elements
-            m = torch.bmm(x1, keys[..., start:start + chunk]).amax(dim=-1)  # log max g q + |x_w|^2/2
-            best = m if best is None else torch.maximum(best, m)
-        out = best.sub_(sq, alpha=0.5).exp_()
-        return out if trusted else torch.where(a == action, out, 0.0)  # outside [0, K) (no entry has it): 0
+            prod = torch.bmm(x1, keys[..., start:start + chunk])
+            if not with_slot:
+                m = prod.amax(dim=-1)
+                best = m if best is None else torch.maximum(best, m)
+                continue
+            m, i = prod.max(dim=-1)
+            if best is None:
+                best, slot = m, i
+            else:
+                better = m > best
+                best, slot = torch.where(better, m, best), torch.where(better, i + start, slot)
+        return best, slot
+
+    def _fast_finish(self, best: Tensor, sq: Tensor, ok: Tensor | None, rows: Tensor | None) -> Tensor:
+        """Φ from the log-domain max: ``ρ exp(best − |x_w|^2/2)`` (normalised if asked)."""
+        out = best.sub(sq, alpha=0.5).exp_()
+        if ok is not None:
+            out = torch.where(ok, out, 0.0)  # outside [0, K) (no entry has it): 0
+        col = self._rho_col
+        if rows is None:
+            out = self._times_rho(out)
+        elif col is not None and col.device == out.device:
+            out = out * col.index_select(0, rows)
+        else:
+            out = _apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho)
+        return self._normalized(out, rows)
+
+    def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor, rows: Tensor | None = None) -> Tensor:
+        x1, sq, ok = self._fast_query(obs, action, rows)
+        return self._fast_finish(self._fast_max(keys, x1)[0], sq, ok, rows)
+
+    # ------------------------------------------------ traced queries (batch shaping rounds)
+    @torch.no_grad()
+    def phi_traced(self, obs: Tensor, action: Tensor, rows: Tensor | None = None) -> tuple[Tensor, PhiTrace | None]:
+        """``phi`` (``rows`` None) or ``phi_rows``, and the :class:`PhiTrace` that lets
+        :meth:`phi_rows_update` bring the same queries up to date after the queue's next merge
+        (None off the log-domain fast path, where the update is a plain query)."""
+        fast = self._prepared_fast()
+        if fast is None:
+            return (self.phi(obs, action) if rows is None else self.phi_rows(rows, obs, action)), None
+        x1, sq, ok = self._fast_query(obs, action, rows)
+        best, slot = self._fast_max(fast if rows is None else fast.index_select(0, rows), x1, with_slot=True)
+        key = self._fast_cache_key()
+        return self._fast_finish(best, sq, ok, rows), PhiTrace(best, slot, torch.full_like(best[:, 0], key[0],
+                                                                                          dtype=torch.long), key[1:])
+
+    @torch.no_grad()
+    def phi_rows_update(self, rows: Tensor, obs: Tensor, action: Tensor,
+                        trace: PhiTrace | None) -> tuple[Tensor, PhiTrace | None]:
+        """``phi_rows(rows, obs, action)`` for queries whose :class:`PhiTrace` (of these rows, under
+        an earlier queue) is ``trace``, equal to a fresh query up to float32 rounding.
+
+        Where the queue changed by one merge since the trace (a batch's episode ends), Φ's max runs
+        over the merge's new entries only (``[R, B, n]`` for the n written slots instead of
+        ``[R, B, C]``) and is combined with the trace's max; a row whose maximising entry the merge
+        overwrote is queried afresh.  Anything else (no trace, another change) is a fresh query."""
+        q = self.queue
+        fast = self._prepared_fast()
+        if fast is None or trace is None:
+            return self.phi_traced(obs, action, rows)
+        key = self._fast_cache_key()
+        if trace.key != key[1:] or trace.version.numel() != rows.numel():
+            return self.phi_traced(obs, action, rows)
+        behind = key[0] - int(trace.version[0])
+        if behind not in (0, 1) or not bool((trace.version == trace.version[0]).all()):
+            return self.phi_traced(obs, action, rows)  # rows of other versions, or several changes since
+        best, slot = trace.best, trace.slot
+        x1, sq, ok = self._fast_query(obs, action, rows)
+        if behind:
+            merge = q.last_merge
+            if merge is None or merge[0] != key[0]:
+                version, changed = q.last_change
+                if not (merge is None and version == key[0] and changed is not None and changed.numel() == 0):
+                    return self.phi_traced(obs, action, rows)
+            else:
+                best, slot = self._merge_max(fast, rows, x1, best, slot, merge)
+        return self._fast_finish(best, sq, ok, rows), PhiTrace(best, slot, torch.full_like(trace.version, key[0]),
+                                                               key[1:])
+
+    def _merge_max(self, fast: Tensor, rows: Tensor, x1: Tensor, best: Tensor, slot: Tensor,
+                   merge: tuple) -> tuple[Tensor, Tensor]:
+        """The trace's max and slot after ``merge``: max with the merge's new entries of each row;
+        rows whose maximising slot the merge overwrote are recomputed over all C slots."""
+        _, member, wslot, *_ = merge
+        P, C = self.queue.population, fast.shape[-1]
+        R = rows.numel()
+        row_of = torch.full((P,), -1, dtype=torch.long, device=rows.device)
+        row_of[rows] = torch.arange(R, device=rows.device)
+        r = row_of[member]
+        keep = r >= 0
+        if not bool(keep.any()):
+            return best, slot
+        member, wslot, r = member[keep], wslot[keep], r[keep]
+        # an overwritten maximiser: that row's max must be taken afresh
+        written = torch.zeros(P, C, dtype=torch.bool, device=rows.device)
+        written[member, wslot] = True
+        stale = (written[rows[:, None], slot.clamp(min=0)] & (best > float("-inf"))).any(1)
+        # the new entries, grouped by member in the merge: each one's place within its row
+        S = member.numel()
+        idx = torch.arange(S, device=member.device)
+        starts = torch.ones(S, dtype=torch.bool, device=member.device)
+        starts[1:] = member[1:] != member[:-1]
+        pos = idx - torch.where(starts, idx, 0).cummax(0).values
+        n = int(pos.max()) + 1
+        keys = fast.new_zeros(R, fast.shape[1], n)
+        keys[r, :, pos] = fast[member, :, wslot]
+        slots = torch.full((R, n), -1, dtype=torch.long, device=rows.device)
+        slots[r, pos] = wslot
+        prod = torch.bmm(x1, keys).masked_fill_((slots < 0)[:, None, :], float("-inf"))
+        m, i = prod.max(dim=-1)
+        better = m > best
+        best, slot = torch.where(better, m, best), torch.where(better, slots.gather(1, i), slot)
+        if bool(stale.any()):
+            sr = torch.nonzero(stale).squeeze(1)
+            fb, fs = self._fast_max(fast.index_select(0, rows.index_select(0, sr)), x1.index_select(0, sr), True)
+            best, slot = best.index_copy(0, sr, fb), slot.index_copy(0, sr, fs)
+        return best, slot
 
     @torch.no_grad()
     def phi(self, obs: Tensor, action: Tensor) -> Tensor:
@@ -473,7 +614,7 @@ class QueuePotential:
         _check_query("QueuePotential.phi", obs, action, self.queue.population, self.queue.obs_dim)
         fast = self._prepared_fast()
         if fast is not None:
-            return self._normalized(self._times_rho(self._phi_fast(fast, obs, action)))
+            return self._phi_fast(fast, obs, action)
         keys, penalty = self._prepared()
         out = masked_max_potential(
             self.similarity, obs, keys, penalty, self.queue.q, action, self.mode, self.max_elements
@@ -489,12 +630,7 @@ class QueuePotential:
         _check_query("QueuePotential.phi_rows", obs, action, None, self.queue.obs_dim)
         fast = self._prepared_fast()
         if fast is not None:
-            out = self._phi_fast(fast.index_select(0, rows), obs, action, rows)
-            col = self._rho_col
-            if col is not None and col.device == out.device:
-                return self._normalized(out * col.index_select(0, rows), rows)
-            return self._normalized(_apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor)
-                                               else self._rho), rows)
+            return self._phi_fast(fast.index_select(0, rows), obs, action, rows)
         rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
         keys, penalty = self._prepared()
         keys = tuple(k.index_select(0, rows) for k in keys)

@@ -242,6 +242,25 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
                 return self.potential.phi(o, a)[:, :T]
             return self.potential.phi_rows(rows, o.index_select(0, rows), a.index_select(0, rows))[:, :T]
 
+        # with an embedding similarity, Φ(s, a) of round k > 0 updates round k - 1's query of the
+        # same rows over the new queue entries only (QueuePotential.phi_rows_update): its
+        # [R, T, 87] x [R, 87, C] GEMM is the shaping's costliest op. Raw similarity's GEMM is 12x
+        # smaller, and the update's ~30 small ops would cost about what they save
+        traced = embedded and hasattr(self.potential, "phi_rows_update")
+        trace = None
+
+        def phi_sa(rows):
+            nonlocal trace
+            if not traced:
+                return phi_of(rows, obs_q, act_q)
+            if rows is None:
+                out, trace = self.potential.phi_traced(obs_q, act_q)
+                return out[:, :T]
+            o, a = obs_q.index_select(0, rows), act_q.index_select(0, rows)
+            out, part = self.potential.phi_rows_update(rows, o, a, None if trace is None else trace.rows(rows))
+            trace = None if part is None or trace is None else trace.put(rows, part)
+            return out[:, :T]
+
         greedy = self.next_action == "greedy"
         boot = None
         phi = torch.zeros(P, T, device=obs.device)
@@ -254,7 +273,7 @@ class BatchIntrospectiveShaping(IntrospectiveShaping):
             if rows is not None and rows.numel() == 0:
                 continue
             sub = (lambda x: x) if rows is None else partial(torch.index_select, dim=0, index=rows)
-            new = torch.where(sub(in_k), phi_of(rows, obs_q, act_q), sub(phi))
+            new = torch.where(sub(in_k), phi_sa(rows), sub(phi))
             phi = new if rows is None else phi.index_copy(0, rows, new)
             need = in_k & ~term & (torch.ones_like(trunc) if greedy else trunc)
             if greedy or bool(need.any()):  # Φ(s', â), before this round's episodes enter the queue

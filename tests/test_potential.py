@@ -397,3 +397,44 @@ def test_q_range_normalisation_divides_each_members_phi_by_its_queue_q_range(log
     torch.testing.assert_close(norm.phi(obs, act)[1], plain.phi(obs, act)[1] / float(q1.max() - q1.min()))
     with pytest.raises(ValueError, match="normalize"):
         QueuePotential(queue, sim, normalize="max")
+
+
+@pytest.mark.parametrize("max_elements", [1 << 20, 11])
+def test_traced_queries_follow_merges_like_fresh_queries(max_elements):
+    """phi_rows_update (the batch shaping's later rounds): after each merge -- evicting, masked,
+    tied, of some members or none -- the traced Φ of the same queries equals a fresh phi_rows,
+    and so does its maximising slot's value; a queue changed by two merges is queried afresh."""
+    g = torch.Generator().manual_seed(3)
+    P, C, d = 4, 10, 3
+    queue = ExperienceQueue(C, d, population=P)
+    sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
+    pot = QueuePotential(queue, sim, rho=torch.tensor([0.3, 0.5, 1.0, 2.0]), n_actions=2, max_elements=max_elements)
+    queue.insert(torch.randn(P, 6, d, generator=g), torch.randint(0, 2, (P, 6), generator=g), torch.rand(P, 6, generator=g))
+    obs, act = torch.randn(P, 5, d, generator=g), torch.randint(0, 2, (P, 5), generator=g)
+    phi, trace = pot.phi_traced(obs, act)
+    torch.testing.assert_close(phi, QueuePotential(queue, sim, rho=pot.rho, n_actions=2).phi(obs, act))
+    n_stale = 0
+    for step in range(16):
+        N = int(torch.randint(1, 8, (1,), generator=g))
+        mask = torch.rand(P, N, generator=g) < (1.0 if step % 3 == 0 else 0.5)
+        qv = torch.randint(0, 4, (P, N), generator=g).float() * (3.0 if step > 8 else 1.0)  # later: evict maximisers
+        queue.insert(torch.randn(P, N, d, generator=g), torch.randint(0, 2, (P, N), generator=g), qv, mask=mask)
+        if step == 5:  # two changes since the trace: a fresh query
+            queue.insert(torch.randn(P, 1, d, generator=g), torch.zeros(P, 1, dtype=torch.long), torch.ones(P, 1))
+        rows = torch.tensor([2, 0, 3]) if step % 2 else torch.arange(P)
+        before = trace.rows(rows)
+        written = torch.zeros(P, C, dtype=torch.bool)
+        if queue.last_merge is not None:
+            written[queue.last_merge[1], queue.last_merge[2]] = True
+        n_stale += int(written[rows[:, None], before.slot.clamp(min=0)].any(1).sum())
+        got, part = pot.phi_rows_update(rows, obs[rows], act[rows], before)
+        fresh = QueuePotential(queue, sim, rho=pot.rho, n_actions=2)
+        torch.testing.assert_close(got, fresh.phi_rows(rows, obs[rows], act[rows]), rtol=1e-6, atol=1e-7)
+        # the traced slot holds an entry of the queried action whose g q is the max
+        o, a, w = queue.obs[rows[:, None], part.slot], queue.action[rows[:, None], part.slot], queue.q[rows[:, None], part.slot]
+        has = got > 0
+        assert bool((a[has] == act[rows][has]).all())
+        gq = torch.exp(-0.5 * (((o - obs[rows]) / torch.tensor(SIGMA, dtype=torch.float32)) ** 2).sum(-1)) * w
+        torch.testing.assert_close((gq * pot.rho[rows, None])[has], got[has], rtol=1e-5, atol=1e-6)
+        trace = trace.put(rows, part)
+    assert n_stale > 0  # some maximisers were overwritten (the fresh-row fallback ran)
