@@ -92,21 +92,20 @@ _MODES = ("max_product", "nearest")
 @dataclass
 class PhiTrace:
     """What a fast-path Φ query leaves for :meth:`QueuePotential.phi_rows_update`: the log-domain
-    max ``best [R, B]`` before ρ and ``exp``, its maximising slot ``slot [R, B]``, the queue version
-    each row holds for (``version [R]``) and the rest of the potential's cache key."""
+    max ``best [R, B]`` before ρ and ``exp``, the queue version each row holds for
+    (``version [R]``) and the rest of the potential's cache key."""
 
     best: Tensor
-    slot: Tensor
     version: Tensor
     key: tuple
 
     def rows(self, rows: Tensor) -> PhiTrace:
-        return PhiTrace(*(t.index_select(0, rows) for t in (self.best, self.slot, self.version)), self.key)
+        return PhiTrace(self.best.index_select(0, rows), self.version.index_select(0, rows), self.key)
 
     def put(self, rows: Tensor, part: PhiTrace) -> PhiTrace:
         """This trace with ``rows`` replaced by ``part`` (the other rows keep theirs)."""
-        return PhiTrace(*(t.index_copy(0, rows, u) for t, u in ((self.best, part.best), (self.slot, part.slot),
-                                                                (self.version, part.version))), part.key)
+        return PhiTrace(self.best.index_copy(0, rows, part.best), self.version.index_copy(0, rows, part.version),
+                        part.key)
 
 
 @runtime_checkable
@@ -351,6 +350,8 @@ class QueuePotential:
         self._fast_key: tuple | None = None
         self._fast: Tensor | None = None
         self._fast_K = 0
+        # the key columns the last fast-key update overwrote: (version, member, slot, old columns)
+        self._overwritten: tuple | None = None
 
     @property
     def rho(self) -> float | Tensor:
@@ -441,15 +442,18 @@ class QueuePotential:
         log_w = torch.log(q.q.clamp(min=0.0)).masked_fill_(~q.valid | (q.action < 0), float("-inf"))
         rows = self._key_rows(q.obs, log_w, q.action.clamp(0, K - 1), K, None)
         self._fast, self._fast_K = rows.transpose(1, 2).contiguous(), K
+        self._overwritten = None
 
     def _fast_write(self, merge: tuple) -> bool:
         """Update the cached keys at the slots the queue's last merge wrote (every other slot
         is unchanged); False where the new entries break the fast path (q < 0, a new action)."""
-        _, member, slot, obs, act, w = merge
+        version, member, slot, obs, act, w = merge
         if member.numel() == 0:
+            self._overwritten = (version, member, slot, self._fast.new_zeros(0, self._fast.shape[1]))
             return True
         if bool(((w < 0) | (act < 0) | (act >= self._fast_K)).any()):
             return False
+        self._overwritten = (version, member, slot, self._fast[member, :, slot])  # kept for phi_rows_update
         self._fast[member, :, slot] = self._key_rows(obs, torch.log(w), act, self._fast_K, (member, slot))
         return True
 
@@ -483,25 +487,16 @@ class QueuePotential:
         x1, sq = self.similarity.log_query(obs, a, K, **kw)
         return x1, sq, None if trusted else a == action
 
-    def _fast_max(self, keys: Tensor, x1: Tensor, with_slot: bool = False) -> tuple[Tensor, Tensor | None]:
-        """``max_i x1 · keys_i`` over the C slots (log max g q + |x_w|^2/2), and its slot if asked."""
+    def _fast_max(self, keys: Tensor, x1: Tensor) -> Tensor:
+        """``max_i x1 · keys_i`` over the C slots: log max g q + |x_w|^2/2."""
         P, B = x1.shape[:2]
         C = keys.shape[-1]
         chunk = C if P * B * C <= self.max_elements else max(1, self.max_elements // max(1, P * B))
-        best = slot = None
+        best = None
         for start in range(0, C, chunk):  # one pass unless the [P, B, C] product exceeds max_elements
-            prod = torch.bmm(x1, keys[..., start:start + chunk])
-            if not with_slot:
-                m = prod.amax(dim=-1)
-                best = m if best is None else torch.maximum(best, m)
-                continue
-            m, i = prod.max(dim=-1)
-            if best is None:
-                best, slot = m, i
-            else:
-                better = m > best
-                best, slot = torch.where(better, m, best), torch.where(better, i + start, slot)
-        return best, slot
+            m = torch.bmm(x1, keys[..., start:start + chunk]).amax(dim=-1)
+            best = m if best is None else torch.maximum(best, m)
+        return best
 
     def _fast_finish(self, best: Tensor, sq: Tensor, ok: Tensor | None, rows: Tensor | None) -> Tensor:
         """Φ from the log-domain max: ``ρ exp(best − |x_w|^2/2)`` (normalised if asked)."""
@@ -519,7 +514,7 @@ class QueuePotential:
 
     def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor, rows: Tensor | None = None) -> Tensor:
         x1, sq, ok = self._fast_query(obs, action, rows)
-        return self._fast_finish(self._fast_max(keys, x1)[0], sq, ok, rows)
+        return self._fast_finish(self._fast_max(keys, x1), sq, ok, rows)
 
     # ------------------------------------------------ traced queries (batch shaping rounds)
     @torch.no_grad()
@@ -531,10 +526,10 @@ class QueuePotential:
         if fast is None:
             return (self.phi(obs, action) if rows is None else self.phi_rows(rows, obs, action)), None
         x1, sq, ok = self._fast_query(obs, action, rows)
-        best, slot = self._fast_max(fast if rows is None else fast.index_select(0, rows), x1, with_slot=True)
+        best = self._fast_max(fast if rows is None else fast.index_select(0, rows), x1)
         key = self._fast_cache_key()
-        return self._fast_finish(best, sq, ok, rows), PhiTrace(best, slot, torch.full_like(best[:, 0], key[0],
-                                                                                          dtype=torch.long), key[1:])
+        return self._fast_finish(best, sq, ok, rows), PhiTrace(best, torch.full_like(best[:, 0], key[0],
+                                                                                    dtype=torch.long), key[1:])
 
     @torch.no_grad()
     def phi_rows_update(self, rows: Tensor, obs: Tensor, action: Tensor,
@@ -544,8 +539,9 @@ class QueuePotential:
 
         Where the queue changed by one merge since the trace (a batch's episode ends), Φ's max runs
         over the merge's new entries only (``[R, B, n]`` for the n written slots instead of
-        ``[R, B, C]``) and is combined with the trace's max; a row whose maximising entry the merge
-        overwrote is queried afresh.  Anything else (no trace, another change) is a fresh query."""
+        ``[R, B, C]``) and is combined with the trace's max; a row where an entry the merge
+        overwrote scores within rounding of the trace's max (it may have been the maximiser) is
+        queried afresh.  Anything else (no trace, another change) is a fresh query."""
         q = self.queue
         fast = self._prepared_fast()
         if fast is None or trace is None:
@@ -556,57 +552,60 @@ class QueuePotential:
         behind = key[0] - int(trace.version[0])
         if behind not in (0, 1) or not bool((trace.version == trace.version[0]).all()):
             return self.phi_traced(obs, action, rows)  # rows of other versions, or several changes since
-        best, slot = trace.best, trace.slot
+        best = trace.best
         x1, sq, ok = self._fast_query(obs, action, rows)
         if behind:
-            merge = q.last_merge
+            merge, over = q.last_merge, self._overwritten
             if merge is None or merge[0] != key[0]:
                 version, changed = q.last_change
                 if not (merge is None and version == key[0] and changed is not None and changed.numel() == 0):
                     return self.phi_traced(obs, action, rows)
+            elif over is None or over[0] != key[0]:
+                return self.phi_traced(obs, action, rows)  # the keys were rebuilt, not updated
             else:
-                best, slot = self._merge_max(fast, rows, x1, best, slot, merge)
-        return self._fast_finish(best, sq, ok, rows), PhiTrace(best, slot, torch.full_like(trace.version, key[0]),
-                                                               key[1:])
+                best = self._merge_max(fast, rows, x1, best, merge, over[3])
+        return self._fast_finish(best, sq, ok, rows), PhiTrace(best, torch.full_like(trace.version, key[0]), key[1:])
 
-    def _merge_max(self, fast: Tensor, rows: Tensor, x1: Tensor, best: Tensor, slot: Tensor,
-                   merge: tuple) -> tuple[Tensor, Tensor]:
-        """The trace's max and slot after ``merge``: max with the merge's new entries of each row;
-        rows whose maximising slot the merge overwrote are recomputed over all C slots."""
+    def _merge_max(self, fast: Tensor, rows: Tensor, x1: Tensor, best: Tensor, merge: tuple,
+                   old_cols: Tensor) -> Tensor:
+        """The trace's max after ``merge``: the max with the merge's new entries of each row; a row
+        where an overwritten entry (``old_cols``, its key columns before the merge) scores within
+        rounding of the trace's max is recomputed over all C slots."""
         _, member, wslot, *_ = merge
-        P, C = self.queue.population, fast.shape[-1]
-        R = rows.numel()
+        P = self.queue.population
+        R, D = rows.numel(), fast.shape[1]
         row_of = torch.full((P,), -1, dtype=torch.long, device=rows.device)
         row_of[rows] = torch.arange(R, device=rows.device)
         r = row_of[member]
         keep = r >= 0
         if not bool(keep.any()):
-            return best, slot
-        member, wslot, r = member[keep], wslot[keep], r[keep]
-        # an overwritten maximiser: that row's max must be taken afresh
-        written = torch.zeros(P, C, dtype=torch.bool, device=rows.device)
-        written[member, wslot] = True
-        stale = (written[rows[:, None], slot.clamp(min=0)] & (best > float("-inf"))).any(1)
-        # the new entries, grouped by member in the merge: each one's place within its row
+            return best
+        member, wslot, r, old_cols = member[keep], wslot[keep], r[keep], old_cols[keep]
+        # the written slots, grouped by member in the merge: each one's place within its row;
+        # columns [0, n) hold the new entries, [n, 2n) the entries they overwrote
         S = member.numel()
         idx = torch.arange(S, device=member.device)
         starts = torch.ones(S, dtype=torch.bool, device=member.device)
         starts[1:] = member[1:] != member[:-1]
         pos = idx - torch.where(starts, idx, 0).cummax(0).values
         n = int(pos.max()) + 1
-        keys = fast.new_zeros(R, fast.shape[1], n)
+        keys = fast.new_zeros(R, D, 2 * n)
         keys[r, :, pos] = fast[member, :, wslot]
-        slots = torch.full((R, n), -1, dtype=torch.long, device=rows.device)
-        slots[r, pos] = wslot
-        prod = torch.bmm(x1, keys).masked_fill_((slots < 0)[:, None, :], float("-inf"))
-        m, i = prod.max(dim=-1)
-        better = m > best
-        best, slot = torch.where(better, m, best), torch.where(better, slots.gather(1, i), slot)
+        keys[r, :, pos + n] = old_cols
+        used = torch.zeros(R, 2 * n, dtype=torch.bool, device=rows.device)
+        used[r, pos] = True
+        used[r, pos + n] = True
+        prod = torch.bmm(x1, keys).masked_fill_(~used[:, None, :], float("-inf"))
+        new, old = prod[..., :n].amax(-1), prod[..., n:].amax(-1)
+        # an overwritten entry that ties the max (up to the rounding of two GEMMs) may have been it
+        tol = 1e-4 * best.abs().clamp(min=1.0)
+        stale = ((old > float("-inf")) & (old >= best - tol)).any(1)
+        best = torch.maximum(best, new)
         if bool(stale.any()):
             sr = torch.nonzero(stale).squeeze(1)
-            fb, fs = self._fast_max(fast.index_select(0, rows.index_select(0, sr)), x1.index_select(0, sr), True)
-            best, slot = best.index_copy(0, sr, fb), slot.index_copy(0, sr, fs)
-        return best, slot
+            best = best.index_copy(0, sr, self._fast_max(fast.index_select(0, rows.index_select(0, sr)),
+                                                         x1.index_select(0, sr)))
+        return best
 
     @torch.no_grad()
     def phi(self, obs: Tensor, action: Tensor) -> Tensor:

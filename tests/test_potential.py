@@ -402,18 +402,23 @@ def test_q_range_normalisation_divides_each_members_phi_by_its_queue_q_range(log
 @pytest.mark.parametrize("max_elements", [1 << 20, 11])
 def test_traced_queries_follow_merges_like_fresh_queries(max_elements):
     """phi_rows_update (the batch shaping's later rounds): after each merge -- evicting, masked,
-    tied, of some members or none -- the traced Φ of the same queries equals a fresh phi_rows,
-    and so does its maximising slot's value; a queue changed by two merges is queried afresh."""
+    tied, of some members or none -- the traced Φ of the same queries equals a fresh phi_rows;
+    rows whose maximiser may have been overwritten, and a queue changed twice, are queried afresh,
+    the others over the merge's entries only."""
     g = torch.Generator().manual_seed(3)
     P, C, d = 4, 10, 3
     queue = ExperienceQueue(C, d, population=P)
     sim = GaussianSimilarity(sigma=torch.tensor(SIGMA))
     pot = QueuePotential(queue, sim, rho=torch.tensor([0.3, 0.5, 1.0, 2.0]), n_actions=2, max_elements=max_elements)
+    full_passes = []
+    fast_max = pot._fast_max
+    step = -1
+    pot._fast_max = lambda keys, x1: full_passes.append((step, keys.shape[0])) or fast_max(keys, x1)
     queue.insert(torch.randn(P, 6, d, generator=g), torch.randint(0, 2, (P, 6), generator=g), torch.rand(P, 6, generator=g))
     obs, act = torch.randn(P, 5, d, generator=g), torch.randint(0, 2, (P, 5), generator=g)
     phi, trace = pot.phi_traced(obs, act)
     torch.testing.assert_close(phi, QueuePotential(queue, sim, rho=pot.rho, n_actions=2).phi(obs, act))
-    n_stale = 0
+    full_passes.clear()
     for step in range(16):
         N = int(torch.randint(1, 8, (1,), generator=g))
         mask = torch.rand(P, N, generator=g) < (1.0 if step % 3 == 0 else 0.5)
@@ -422,19 +427,10 @@ def test_traced_queries_follow_merges_like_fresh_queries(max_elements):
         if step == 5:  # two changes since the trace: a fresh query
             queue.insert(torch.randn(P, 1, d, generator=g), torch.zeros(P, 1, dtype=torch.long), torch.ones(P, 1))
         rows = torch.tensor([2, 0, 3]) if step % 2 else torch.arange(P)
-        before = trace.rows(rows)
-        written = torch.zeros(P, C, dtype=torch.bool)
-        if queue.last_merge is not None:
-            written[queue.last_merge[1], queue.last_merge[2]] = True
-        n_stale += int(written[rows[:, None], before.slot.clamp(min=0)].any(1).sum())
-        got, part = pot.phi_rows_update(rows, obs[rows], act[rows], before)
+        got, part = pot.phi_rows_update(rows, obs[rows], act[rows], trace.rows(rows))
         fresh = QueuePotential(queue, sim, rho=pot.rho, n_actions=2)
         torch.testing.assert_close(got, fresh.phi_rows(rows, obs[rows], act[rows]), rtol=1e-6, atol=1e-7)
-        # the traced slot holds an entry of the queried action whose g q is the max
-        o, a, w = queue.obs[rows[:, None], part.slot], queue.action[rows[:, None], part.slot], queue.q[rows[:, None], part.slot]
-        has = got > 0
-        assert bool((a[has] == act[rows][has]).all())
-        gq = torch.exp(-0.5 * (((o - obs[rows]) / torch.tensor(SIGMA, dtype=torch.float32)) ** 2).sum(-1)) * w
-        torch.testing.assert_close((gq * pot.rho[rows, None])[has], got[has], rtol=1e-5, atol=1e-6)
         trace = trace.put(rows, part)
-    assert n_stale > 0  # some maximisers were overwritten (the fresh-row fallback ran)
+    stale = [n for at, n in full_passes if at != 5]  # step 5's queue changed twice: all rows afresh
+    assert [n for at, n in full_passes if at == 5] == [3]  # its 3 rows, in one fresh pass
+    assert 0 < sum(stale) < 15 * 3  # some rows whose maximiser was overwritten went afresh, most did not
