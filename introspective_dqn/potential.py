@@ -53,6 +53,11 @@ not applied, a difference below ``2e-35 * q``); it is chunked over C like the ke
 Mixed-sign q (e.g. Mario's death penalty), ``"nearest"``, other similarities, or
 ``log_domain=False`` (for ablations and tests) use the kernel.
 
+Traced queries (``phi_traced`` / ``phi_rows_update``, the DQN batch shaping's later rounds):
+after a FILTER merge, eq. 4's max over the new queue is the max of the old max over the retained
+entries and the max over the written ones, so a repeated query of the same states needs only the
+written slots, unless an overwritten entry could have been the old maximiser (then a fresh query).
+
 A similarity with per-member parameters (``similarity.per_member``, e.g. one σ per member)
 is told which members a call's rows belong to wherever the potential works on a subset of
 members (``phi_rows``, the re-preparation of changed members, the fast path's written slots),
