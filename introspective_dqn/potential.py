@@ -243,6 +243,18 @@ def masked_max_potential(
     return torch.where(best == neg_inf, 0.0, best)
 
 
+def _place_in_member(member: Tensor) -> tuple[Tensor, int]:
+    """Each of a merge's S writes' place within its member (``[S]``), and the most writes of one
+    member: a merge's writes come grouped by member, so a write's place is its index minus the
+    index where its member's group starts."""
+    S = member.numel()
+    idx = torch.arange(S, device=member.device)
+    starts = torch.ones(S, dtype=torch.bool, device=member.device)
+    starts[1:] = member[1:] != member[:-1]
+    pos = idx - torch.where(starts, idx, 0).cummax(0).values
+    return pos, int(pos.max()) + 1
+
+
 def _check_query(name: str, obs: Tensor, action: Tensor, P: int | None, d: int) -> None:
     if (
         not isinstance(obs, Tensor)
@@ -586,14 +598,8 @@ class QueuePotential:
         if not bool(keep.any()):
             return best
         member, wslot, r, old_cols = member[keep], wslot[keep], r[keep], old_cols[keep]
-        # the written slots, grouped by member in the merge: each one's place within its row;
         # columns [0, n) hold the new entries, [n, 2n) the entries they overwrote
-        S = member.numel()
-        idx = torch.arange(S, device=member.device)
-        starts = torch.ones(S, dtype=torch.bool, device=member.device)
-        starts[1:] = member[1:] != member[:-1]
-        pos = idx - torch.where(starts, idx, 0).cummax(0).values
-        n = int(pos.max()) + 1
+        pos, n = _place_in_member(member)
         keys = fast.new_zeros(R, D, 2 * n)
         keys[r, :, pos] = fast[member, :, wslot]
         keys[r, :, pos + n] = old_cols
@@ -807,13 +813,7 @@ class EmbeddingQueuePotential(QueuePotential):
             return
         assert self._h is not None and self._h_stamp is not None and self._h_valid is not None
         P = self.queue.population
-        # a merge's writes come grouped by member, so a write's place within its member is its
-        # index minus the index where its member's group starts
-        idx = torch.arange(S, device=member.device)
-        starts = torch.ones(S, dtype=torch.bool, device=member.device)
-        starts[1:] = member[1:] != member[:-1]
-        pos = idx - torch.where(starts, idx, 0).cummax(0).values
-        n = int(pos.max()) + 1
+        pos, n = _place_in_member(member)
         padded = obs.new_zeros(P, n, obs.shape[-1])
         padded[member, pos] = obs
         self._h[member, slot] = self.similarity.embed(padded)[member, pos]

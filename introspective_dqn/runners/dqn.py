@@ -96,10 +96,10 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
             return qnet(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["action_value"]
 
         # one Φ query per collector batch (and episode end) instead of one per env step
-        shaper = BatchIntrospectiveShaping(potential, recorder, sh.f_gamma(a.gamma), n_actions, sh.next_action,
-                                           q_fn=greedy_q)
+        f_gamma = sh.f_gamma(a.gamma)  # the γ of F (the agent's unless shaping.gamma is set)
+        shaper = BatchIntrospectiveShaping(potential, recorder, f_gamma, n_actions, sh.next_action, q_fn=greedy_q)
         if sh.next_action == "taken":
-            stream = TakenShapingStream(sh.f_gamma(a.gamma))
+            stream = TakenShapingStream(f_gamma)
     learner = DQNLearner(a, actor, base_env.action_spec, frames, dev)
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
 

@@ -103,17 +103,17 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, dev, similarity=similarity,
                                               members=members)
     shaper = stream = None
+    f_gamma = sh.f_gamma(a.gamma)  # the γ of F (the agent's unless shaping.gamma is set)
     if potential is not None:
-        shaper = BatchIntrospectiveShaping(potential, recorder, sh.f_gamma(a.gamma), n_actions, sh.next_action,
+        shaper = BatchIntrospectiveShaping(potential, recorder, f_gamma, n_actions, sh.next_action,
                                            q_fn=lambda obs: learner.q_values(learner.params.data, obs))
         if sh.next_action == "taken":
-            stream = TakenShapingStream(sh.f_gamma(a.gamma))
+            stream = TakenShapingStream(f_gamma)
     if sh.shape_at == "sample" and potential is not None:
         def sample_shaping(obs, action, next_obs, terminated):
             """F of replayed transitions under the queue of now (not of their collection)."""
             best = learner.q_values(learner.params.data, next_obs).argmax(-1)
-            return shaping_reward(potential.phi(obs, action), potential.phi(next_obs, best), sh.f_gamma(a.gamma),
-                                  terminated)
+            return shaping_reward(potential.phi(obs, action), potential.phi(next_obs, best), f_gamma, terminated)
 
         learner.shaping_fn = sample_shaping
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)

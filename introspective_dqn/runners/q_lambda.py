@@ -62,6 +62,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     agent = WatkinsQLambda(qfn, gamma, lam, alpha, epsilon, torch.tensor(ctx.seeds),
                            a.trace_threshold, a.max_trace_len, a.normalize_alpha)
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, gamma, dev, members=members)
+    f_gamma = cfg.shaping.f_gamma(gamma)  # the γ of F (the agent's unless shaping.gamma is set)
     tally = EpisodeTally(P, dev)
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
@@ -119,7 +120,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
 
             # ALGO LOGIC: F = γ Φ(s', a') (1 − terminal) − Φ(s, a) and the record (s_t, a_t, r_t)
             phi_next, shaping = shape_step(potential, recorder, phi, obs, action, reward, next_obs, action_next,
-                                           cfg.shaping.f_gamma(gamma), term)
+                                           f_gamma, term)
 
             # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) (the trace is cut after an exploratory a'
             # and at episode end); a rebuilt emulator's step is no real transition

@@ -62,6 +62,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
                                  bandwidth_scale=cfg.similarity.bandwidth_scale)
         similarity = snapshot.similarity
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, cpu, similarity=similarity)
+    f_gamma = cfg.shaping.f_gamma(a.gamma)  # the γ of F (the agent's unless shaping.gamma is set)
     refresh_every = cfg.similarity.refresh_every or 500
     tally = EpisodeTally(P)
 
@@ -102,7 +103,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
             q_next = agent.q_values(next_obs)
             action_next, exploratory = agent.act(q_next)
             phi_next, shaping = shape_step(potential, recorder, phi, obs, action, reward, next_obs, action_next,
-                                           cfg.shaping.f_gamma(a.gamma), term)
+                                           f_gamma, term)
             delta = agent.update(obs, action, reward, q_next.amax(-1), term, exploratory | done, shaping)
             if not bool(torch.isfinite(delta).all()):  # Q, θ, Φ or r diverged: stop, naming the member
                 ctx.check_finite(delta.abs(), agent.t)
