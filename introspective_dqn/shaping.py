@@ -58,12 +58,14 @@ def shaping_reward(
 
 
 def shape_step(potential, recorder, phi: Tensor | None, obs: Tensor, action: Tensor, reward: Tensor,
-               next_obs: Tensor, next_action: Tensor, gamma: float | Tensor, terminated: Tensor):
+               next_obs: Tensor, next_action: Tensor, gamma: float | Tensor, terminated: Tensor,
+               active: Tensor | None = None):
     """The shaping side of one online step of P members (Alg. 1 lines 13–14).
 
     ``F = γ Φ(s', a') (1 − terminal) − Φ(s, a)``, where ``phi`` is Φ(s, a), the previous step's
     Φ(s', a') (Φ is fixed within an episode: the queue changes only between episodes); then
-    ``(s_t, a_t, r_t)`` is recorded for the episode's Monte Carlo estimate.  ``gamma``: a float
+    ``(s_t, a_t, r_t)`` is recorded for the episode's Monte Carlo estimate (of the ``active [P]``
+    members only, when given).  ``gamma``: a float
     or ``[P]`` (one γ per member, see :func:`shaping_reward`).  Returns
     ``(Φ(s', a') [P], F [P])``, both None without a potential.
     """
@@ -72,7 +74,7 @@ def shape_step(potential, recorder, phi: Tensor | None, obs: Tensor, action: Ten
         phi_next = potential.phi(next_obs[:, None, :], next_action[:, None])[:, 0]
         shaping = shaping_reward(phi, phi_next, gamma, terminated)
     if recorder is not None:
-        recorder.record(obs, action, reward)  # Alg. 1 line 14: SC ← (s_t, a_t, r_t)
+        recorder.record(obs, action, reward, active)  # Alg. 1 line 14: SC ← (s_t, a_t, r_t)
     return phi_next, shaping
 
 

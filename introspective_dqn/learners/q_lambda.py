@@ -223,6 +223,18 @@ class WatkinsQLambda(nn.Module):
         The random numbers are a pure function of (member seed, step, purpose);
         they are drawn ``_CHUNK`` steps at a time.
         """
+        return epsilon_greedy(q, *self._draws(purpose))
+
+    def observe(self, obs: torch.Tensor, purpose: rng.Purpose = rng.Purpose.NEXT_ACTION):
+        """Alg. 1 lines 7 and 12 for every member: ``obs [P, d]`` → ``(rows [P, T], Q(obs, ·) [P, A],
+        action [P], exploratory [P])`` (:meth:`LinearQ.features`, :meth:`LinearQ.values`, :meth:`act`)."""
+        rows = self.qfn.features(obs)
+        q = self.qfn.values(rows)
+        action, exploratory = self.act(q, purpose)
+        return rows, q, action, exploratory
+
+    def _draws(self, purpose: rng.Purpose):
+        """This step's (explore, random action, tie-break) uniforms of ``purpose`` (see :meth:`act`)."""
         purpose = int(purpose)
         start, chunk = self._chunks.get(purpose, (None, None))
         if chunk is None or not (start <= self.t < start + self._CHUNK):
@@ -232,7 +244,7 @@ class WatkinsQLambda(nn.Module):
             chunk = [x.transpose(0, 1).contiguous() for x in draw_exploration(u, self._epsilon, self._A)]
             self._chunks[purpose] = (start, chunk)
         i = self.t - start
-        return epsilon_greedy(q, chunk[0][i], chunk[1][i], chunk[2][i])
+        return chunk[0][i], chunk[1][i], chunk[2][i]
 
     # ------------------------------------------------------------- update
     def update(

@@ -222,8 +222,8 @@ class EpisodeLog:
     """Per-member finished-episode statistics: counts, each member's lengths and returns, the rows.
 
     ``n_episodes`` (``train.episodes``) caps the rows per member: a member that has finished
-    its episodes keeps stepping with the population (its later episodes are counted, not
-    written).
+    its episodes writes no more rows (the tile Q(λ) runner retires it: never reset again, its steps
+    ignored; the neural runners keep stepping it, its later episodes counted, not written).
     """
 
     def __init__(self, P: int, seeds: list[int], n_episodes: int | None, job_sizes: list[int] | None = None):

@@ -11,7 +11,14 @@ One vectorised step advances every member (CleanRL style, top to bottom):
   the member's queue; then the member's new episode starts (lines 6–7).
 
 Φ is fixed within an episode: the queue changes only between a member's episodes, and the
-new episode's first Φ is taken under the updated queue.  Seeding, outputs, signals and
+new episode's first Φ is taken under the updated queue.
+
+A member that has finished its ``train.episodes`` *retires*: its env is never reset again (a
+finished Mario emulator then returns its last observation without emulating: the study's
+emulator work is the sum of its members' episodes, not P × the slowest), its later steps are
+skipped (δ = 0, nothing recorded, no rows), and the run stops with its slowest member.  The
+tensor ops still span all P rows (they are latency-bound: a smaller P saves little).  After a
+Mario resume, which restarts every emulator, a retired member plays one ignored episode.  Seeding, outputs, signals and
 checkpoints are the harness's (:class:`~introspective_dqn.runners.harness.RunContext`); on
 CartPole a resume continues bit for bit (the env is snapshotted), on Mario in-flight
 episodes restart.
@@ -67,7 +74,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
     obs = torch.from_numpy(obs_np).to(dev, torch.float32)
-    action, _ = agent.act(qfn.values(qfn.features(obs)))
+    idx, _, action, _ = agent.observe(obs)
     phi = phi_at(potential, obs, action) if potential is not None else None
 
     def loop_state():
@@ -89,10 +96,11 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
         if snapshot_env:
             env.set_state(ctx.saved("env"))
             obs, action, phi = (ctx.saved("loop")[k] for k in ("obs", "action", "phi"))
+            idx = agent.observe(obs)[0]
             note = ""
         else:  # restart every in-flight episode
             obs = torch.from_numpy(env.reset(seed=ctx.seeds)[0]).to(dev, torch.float32)
-            action, _ = agent.act(qfn.values(qfn.features(obs)), purpose=Purpose.RESET_ACTION)
+            idx, _, action, _ = agent.observe(obs, purpose=Purpose.RESET_ACTION)
             phi = phi_at(potential, obs, action) if potential is not None else None
             tally.restart(agent.t)
             if recorder is not None:
@@ -100,7 +108,15 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
             note = " (the env cannot be snapshotted: in-flight episodes restart from their start)"
         print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), "
               f"episode {int(ctx.episodes.count.min())} of every member{note}")
-    idx = qfn.features(obs)
+
+    # members past train.episodes retire: never reset again, their steps ignored (δ = 0, nothing
+    # recorded), so a finished emulator stops emulating (envs/mario.py) and the study's env work is
+    # the sum of its members' episodes, not P times the longest
+    retired = np.zeros(P, dtype=bool)
+    if ctx.episodes.n_episodes is not None:
+        retired |= ctx.episodes.count >= ctx.episodes.n_episodes
+    retired_t = torch.from_numpy(retired.copy()).to(dev) if retired.any() else None
+    active = None if retired_t is None else ~retired_t
 
     n_restarts = 0
     with ctx.running(*ctx.progress(agent.t), f"Q(λ) P={P}"):
@@ -108,29 +124,31 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
             # ENV STEP: Alg. 1 lines 10-11
             next_np, rew_np, term_np, trunc_np, info = env.step(action.cpu().numpy())
             done_np = term_np | trunc_np
+            if retired_t is not None:
+                done_np &= ~retired
             restart_np = info.get("_emulator_restart") if info else None  # envs/faults.py
             next_obs = torch.from_numpy(next_np).to(dev, torch.float32)
             reward = torch.from_numpy(rew_np).to(dev, torch.float32)
             term = torch.from_numpy(term_np).to(dev)
 
             # ALGO LOGIC: Alg. 1 line 12, choose a' in s'
-            idx_next = qfn.features(next_obs)
-            q_next = qfn.values(idx_next)
-            action_next, exploratory = agent.act(q_next)
+            idx_next, q_next, action_next, exploratory = agent.observe(next_obs)
 
             # ALGO LOGIC: F = γ Φ(s', a') (1 − terminal) − Φ(s, a) and the record (s_t, a_t, r_t)
             phi_next, shaping = shape_step(potential, recorder, phi, obs, action, reward, next_obs, action_next,
-                                           f_gamma, term)
+                                           f_gamma, term, active=active)
 
             # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) (the trace is cut after an exploratory a'
             # and at episode end); a rebuilt emulator's step is no real transition
             any_done = bool(done_np.any())
             cut = exploratory | torch.from_numpy(done_np).to(dev) if any_done else exploratory
-            skip = None
+            skip = restart = None
             if restart_np is not None and restart_np.any():
-                skip = torch.from_numpy(restart_np).to(dev)
+                skip = restart = torch.from_numpy(restart_np).to(dev)
                 n_restarts += int(restart_np.sum())
                 ctx.scalar("env/emulator_restarts", n_restarts, agent.t)
+            if retired_t is not None:
+                skip = retired_t if skip is None else skip | retired_t
             delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping, skip=skip)
             tally.add(reward, shaping)
             ctx.add_td(delta)
@@ -142,22 +160,32 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 lens = t - tally.start[finished]
                 rec = ctx.episodes.end(finished, lens, tally.ret.cpu().numpy()[finished],
                                        tally.shaped.cpu().numpy()[finished], t, step=t,
-                                       interrupted=None if skip is None else restart_np,
+                                       interrupted=None if restart is None else restart_np,
                                        before_write=partial(ctx.check_finite, ctx.abs_td, t))
                 if potential is not None and rec.size:
                     ctx.scalar_mean("shaping/mean_abs_F", rec, tally.abs_f.cpu().numpy()[rec] / (t - tally.start[rec]), t)
                 rows = torch.from_numpy(finished).to(dev)
                 if recorder is not None:
-                    if skip is not None:  # a half episode never enters the queue
-                        recorder.reset(members=skip)
+                    if restart is not None:  # a half episode never enters the queue
+                        recorder.reset(members=restart)
                     recorder.end_rows(rows)  # ALGO LOGIC: Alg. 1 lines 18-22, eq. 3 and FILTER
                 schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
                 tally.clear(done, finished, t)
+                if ctx.episodes.n_episodes is not None:
+                    retiring = finished[ctx.episodes.count[finished] >= ctx.episodes.n_episodes]
+                    if retiring.size:
+                        retired[retiring] = True
+                        retired_t = torch.from_numpy(retired.copy()).to(dev)
+                        active = ~retired_t
+                        done_np = done_np & ~retired
+                        done = torch.from_numpy(done_np).to(dev)
+                        rows = torch.from_numpy(np.flatnonzero(done_np)).to(dev)
+            if any_done and done_np.any():
                 # reset the finished members and choose their first action (Alg. 1 lines 6-7)
                 reset_np, _ = env.reset(options={"reset_mask": done_np})
                 next_obs = torch.where(done[:, None], torch.from_numpy(reset_np).to(dev, torch.float32), next_obs)
-                idx_next = torch.where(done[:, None], qfn.features(next_obs), idx_next)
-                a0, _ = agent.act(qfn.values(idx_next), purpose=Purpose.RESET_ACTION)
+                idx0, _, a0, _ = agent.observe(next_obs, purpose=Purpose.RESET_ACTION)
+                idx_next = torch.where(done[:, None], idx0, idx_next)
                 action_next = torch.where(done, a0, action_next)
                 if potential is not None:  # Φ(s_0, a_0) of the new episodes, under the updated queue
                     phi0 = potential.phi_rows(rows, next_obs.index_select(0, rows)[:, None, :],

@@ -1,0 +1,77 @@
+"""A member past ``train.episodes`` leaves the batch (runners/q_lambda.py): its env is never reset
+again, nothing of its later steps is recorded, and its weights stop moving; the others' rows are
+unchanged (the row digests of test_runner_rows.py, and the population == single-run tests)."""
+
+import csv
+
+import numpy as np
+import torch
+
+from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.learners.q_lambda import WatkinsQLambda
+from introspective_dqn.runners import run_training
+from introspective_dqn.shaping import IntrospectionRecorder
+
+EPISODES = 4
+BASE = ["seed=5", "population=3", f"train.episodes={EPISODES}", "logging.progress=false",
+        "logging.tensorboard=false", "train.checkpoint_every=null"]
+
+
+def last_episode_end(out) -> dict[int, int]:
+    """member -> the env step at which its last (EPISODES-th) episode ended."""
+    with open(out / "metrics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    return {int(r["member"]): int(r["env_steps"]) for r in rows if int(r["episode"]) == EPISODES - 1}
+
+
+def test_a_member_past_its_episodes_is_never_reset_again(tmp_path, cfg_factory, monkeypatch):
+    steps, resets = [0], []  # env steps so far; (step, reset mask) of every partial reset
+    step, reset = PopulationCartPole.step, PopulationCartPole.reset
+
+    def counting_step(self, action):
+        steps[0] += 1
+        return step(self, action)
+
+    def spying_reset(self, *, seed=None, options=None):
+        if options and options.get("reset_mask") is not None:
+            resets.append((steps[0], np.array(options["reset_mask"], dtype=bool)))
+        return reset(self, seed=seed, options=options)
+
+    monkeypatch.setattr(PopulationCartPole, "step", counting_step)
+    monkeypatch.setattr(PopulationCartPole, "reset", spying_reset)
+    run_training(cfg_factory(*BASE, "shaping=introspective"), str(tmp_path))
+    ends = last_episode_end(tmp_path)
+    assert sorted(ends) == [0, 1, 2]
+    assert max(ends.values()) > min(ends.values())  # someone retired while another still ran
+    for k, end in ends.items():
+        late = [s for s, mask in resets if s >= end and mask[k]]
+        assert not late, f"member {k} finished at step {end} but was reset at steps {late}"
+    assert steps[0] == max(ends.values())  # the run stops with its slowest member
+
+
+def test_a_retired_member_records_nothing_and_its_weights_stay(tmp_path, cfg_factory, monkeypatch):
+    lengths, sums = [], []  # per env step: recorder lengths [P]; each member's weight sum [P]
+    record, update = IntrospectionRecorder.record, WatkinsQLambda.update
+
+    def spying_record(self, obs, action, reward, active=None):
+        record(self, obs, action, reward, active)
+        lengths.append(self.length.clone())
+
+    def spying_update(self, *args, **kwargs):
+        delta = update(self, *args, **kwargs)
+        sums.append(self.qfn.weight.double().sum((1, 2)))
+        return delta
+
+    monkeypatch.setattr(IntrospectionRecorder, "record", spying_record)
+    monkeypatch.setattr(WatkinsQLambda, "update", spying_update)
+    run_training(cfg_factory(*BASE, "shaping=introspective"), str(tmp_path))
+    ends = last_episode_end(tmp_path)
+    first = min(ends, key=ends.get)
+    assert ends[first] < max(ends.values())
+    # step n (1-based) is list index n - 1; the member's last episode ended at step ends[first]
+    rec_after = torch.stack(lengths[ends[first]:])[:, first]
+    assert rec_after.numel() > 0 and int(rec_after.abs().sum()) == 0
+    w = torch.stack(sums[ends[first] - 1:])[:, first]
+    assert bool((w == w[0]).all()), "a retired member's weights moved"
+    moving = torch.stack(sums[ends[first] - 1:])[:, max(ends, key=ends.get)]
+    assert not bool((moving == moving[0]).all())  # the member still running does learn
