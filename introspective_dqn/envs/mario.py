@@ -27,6 +27,7 @@ import numpy as np
 
 from introspective_dqn.envs import mario_features as mf
 from introspective_dqn.envs.faults import RestartOnError
+from introspective_dqn.envs.retire import Retirable
 
 ENV_ID = "introspective_dqn/MarioFeatures-v0"
 
@@ -407,6 +408,10 @@ class MarioFeaturesEnv(gym.Env):
         return self._nes.dump_state()
 
 
+def _retirable(make_env):
+    return Retirable(make_env())
+
+
 def make_mario_vector_env(
     num_envs: int,
     seeds: Sequence[int | None] | int | None = None,
@@ -423,7 +428,9 @@ def make_mario_vector_env(
     ``mode``: "sync" (one process) or "async" (one process per member, fork).
     Each member is wrapped in :class:`~introspective_dqn.envs.faults.RestartOnError`: an
     exception in one emulator restarts that member (a truncation with
-    ``info["emulator_restart"]``), the others carry on.
+    ``info["emulator_restart"]``), the others carry on; and in
+    :class:`~introspective_dqn.envs.retire.Retirable`, so that a member past its episodes stops
+    emulating (``set_attr("retired", ...)``, :func:`~introspective_dqn.envs.retire.retire_members`).
     """
     if isinstance(seeds, int):
         seeds = [seeds + i for i in range(num_envs)]
@@ -431,8 +438,10 @@ def make_mario_vector_env(
         seeds = [None] * num_envs
     if len(seeds) != num_envs:
         raise ValueError(f"got {len(seeds)} seeds for {num_envs} envs")
-    # each member's emulator restarts on its own if it raises (envs/faults.py)
-    fns = [partial(RestartOnError, partial(MarioFeaturesEnv, seed=s, **env_kwargs)) for s in seeds]
+    # each member's emulator restarts on its own if it raises (envs/faults.py), and stops once
+    # its member has retired (envs/retire.py)
+    fns = [partial(_retirable, partial(RestartOnError, partial(MarioFeaturesEnv, seed=s, **env_kwargs)))
+           for s in seeds]
     disabled = gym.vector.AutoresetMode.DISABLED
     if mode == "sync":
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=disabled)

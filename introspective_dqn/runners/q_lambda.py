@@ -33,6 +33,7 @@ import torch
 
 from introspective_dqn.config import Config
 from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs.retire import retire_members
 from introspective_dqn.factories import (
     Members,
     make_env,
@@ -117,6 +118,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
         retired |= ctx.episodes.count >= ctx.episodes.n_episodes
     retired_t = torch.from_numpy(retired.copy()).to(dev) if retired.any() else None
     active = None if retired_t is None else ~retired_t
+    retire_members(env, retired, retired)  # a resumed run's retired members (a new env) stay parked
 
     n_restarts = 0
     with ctx.running(*ctx.progress(agent.t), f"Q(λ) P={P}"):
@@ -175,6 +177,9 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                     retiring = finished[ctx.episodes.count[finished] >= ctx.episodes.n_episodes]
                     if retiring.size:
                         retired[retiring] = True
+                        newly = np.zeros(P, dtype=bool)
+                        newly[retiring] = True
+                        retire_members(env, retired, newly)
                         retired_t = torch.from_numpy(retired.copy()).to(dev)
                         active = ~retired_t
                         done_np = done_np & ~retired
