@@ -44,10 +44,38 @@ from introspective_dqn.factories import (
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.potential import phi_at
 from introspective_dqn.rng import Purpose
-from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
+from introspective_dqn.runners.harness import EpisodeLog, EpisodeTally, Job, RunContext
 from introspective_dqn.shaping import shape_step
 
-__all__ = ["train_q_lambda"]
+__all__ = ["Retirement", "train_q_lambda"]
+
+
+class Retirement:
+    """The members past ``train.episodes`` (module docstring): ``mask [P]`` (numpy), and as tensors
+    ``tensor`` (their steps are skipped) and ``active`` (the others), both None while none has
+    retired.  Their envs are parked (:func:`~introspective_dqn.envs.retire.retire_members`), those
+    of a resumed run's retired members at once."""
+
+    def __init__(self, env, episodes: EpisodeLog, device: torch.device):
+        self.env, self.episodes, self.device = env, episodes, device
+        self.mask = np.zeros(episodes.P, dtype=bool)
+        self.tensor = self.active = None
+        self.update(np.arange(episodes.P))
+
+    def update(self, finished: np.ndarray) -> bool:
+        """Retire the ``finished`` members that have now ended their last episode; True if any did."""
+        if self.episodes.n_episodes is None:
+            return False
+        newly = np.zeros_like(self.mask)
+        newly[finished[self.episodes.count[finished] >= self.episodes.n_episodes]] = True
+        newly &= ~self.mask
+        if not newly.any():
+            return False
+        self.mask |= newly
+        retire_members(self.env, self.mask, newly)
+        self.tensor = torch.from_numpy(self.mask.copy()).to(self.device)
+        self.active = ~self.tensor
+        return True
 
 
 def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, jobs: list[Job] | None = None):
@@ -110,15 +138,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
         print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), "
               f"episode {int(ctx.episodes.count.min())} of every member{note}")
 
-    # members past train.episodes retire: never reset again, their steps ignored (δ = 0, nothing
-    # recorded), so a finished emulator stops emulating (envs/mario.py) and the study's env work is
-    # the sum of its members' episodes, not P times the longest
-    retired = np.zeros(P, dtype=bool)
-    if ctx.episodes.n_episodes is not None:
-        retired |= ctx.episodes.count >= ctx.episodes.n_episodes
-    retired_t = torch.from_numpy(retired.copy()).to(dev) if retired.any() else None
-    active = None if retired_t is None else ~retired_t
-    retire_members(env, retired, retired)  # a resumed run's retired members (a new env) stay parked
+    retired = Retirement(env, ctx.episodes, dev)  # members past train.episodes (module docstring)
 
     n_restarts = 0
     with ctx.running(*ctx.progress(agent.t), f"Q(λ) P={P}"):
@@ -126,8 +146,8 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
             # ENV STEP: Alg. 1 lines 10-11
             next_np, rew_np, term_np, trunc_np, info = env.step(action.cpu().numpy())
             done_np = term_np | trunc_np
-            if retired_t is not None:
-                done_np &= ~retired
+            if retired.tensor is not None:
+                done_np &= ~retired.mask
             restart_np = info.get("_emulator_restart") if info else None  # envs/faults.py
             next_obs = torch.from_numpy(next_np).to(dev, torch.float32)
             reward = torch.from_numpy(rew_np).to(dev, torch.float32)
@@ -138,7 +158,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
 
             # ALGO LOGIC: F = γ Φ(s', a') (1 − terminal) − Φ(s, a) and the record (s_t, a_t, r_t)
             phi_next, shaping = shape_step(potential, recorder, phi, obs, action, reward, next_obs, action_next,
-                                           f_gamma, term, active=active)
+                                           f_gamma, term, active=retired.active)
 
             # ALGO LOGIC: Alg. 1 line 13, Watkins Q(λ) (the trace is cut after an exploratory a'
             # and at episode end); a rebuilt emulator's step is no real transition
@@ -149,8 +169,8 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 skip = restart = torch.from_numpy(restart_np).to(dev)
                 n_restarts += int(restart_np.sum())
                 ctx.scalar("env/emulator_restarts", n_restarts, agent.t)
-            if retired_t is not None:
-                skip = retired_t if skip is None else skip | retired_t
+            if retired.tensor is not None:
+                skip = retired.tensor if skip is None else skip | retired.tensor
             delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping, skip=skip)
             tally.add(reward, shaping)
             ctx.add_td(delta)
@@ -173,18 +193,10 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                     recorder.end_rows(rows)  # ALGO LOGIC: Alg. 1 lines 18-22, eq. 3 and FILTER
                 schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
                 tally.clear(done, finished, t)
-                if ctx.episodes.n_episodes is not None:
-                    retiring = finished[ctx.episodes.count[finished] >= ctx.episodes.n_episodes]
-                    if retiring.size:
-                        retired[retiring] = True
-                        newly = np.zeros(P, dtype=bool)
-                        newly[retiring] = True
-                        retire_members(env, retired, newly)
-                        retired_t = torch.from_numpy(retired.copy()).to(dev)
-                        active = ~retired_t
-                        done_np = done_np & ~retired
-                        done = torch.from_numpy(done_np).to(dev)
-                        rows = torch.from_numpy(np.flatnonzero(done_np)).to(dev)
+                if retired.update(finished):  # those who just ended their last episode start none
+                    done_np = done_np & ~retired.mask
+                    done = torch.from_numpy(done_np).to(dev)
+                    rows = torch.from_numpy(np.flatnonzero(done_np)).to(dev)
             if any_done and done_np.any():
                 # reset the finished members and choose their first action (Alg. 1 lines 6-7)
                 reset_np, _ = env.reset(options={"reset_mask": done_np})
