@@ -1,0 +1,4 @@
+- +experiment=paper_cartpole_fig3
+- +experiment/reading=calibrated
+- experiment/condition=rlfd
+- train.checkpoint_every=50000
