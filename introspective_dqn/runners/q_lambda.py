@@ -13,15 +13,16 @@ One vectorised step advances every member (CleanRL style, top to bottom):
 Φ is fixed within an episode: the queue changes only between a member's episodes, and the
 new episode's first Φ is taken under the updated queue.
 
-A member that has finished its ``train.episodes`` *retires*: its env is never reset again (a
-finished Mario emulator then returns its last observation without emulating: the study's
-emulator work is the sum of its members' episodes, not P × the slowest), its later steps are
+A member that has finished its ``train.episodes`` *retires*: its env is parked, never reset
+again (envs/retire.py: a Mario emulator stops emulating, so a study's emulator work is the sum
+of its members' episodes, not P × the slowest), its later steps are
 skipped (δ = 0, nothing recorded, no rows), and the run stops with its slowest member.  The
-tensor ops still span all P rows (they are latency-bound: a smaller P saves little).  After a
-Mario resume, which restarts every emulator, a retired member plays one ignored episode.  Seeding, outputs, signals and
-checkpoints are the harness's (:class:`~introspective_dqn.runners.harness.RunContext`); on
-CartPole a resume continues bit for bit (the env is snapshotted), on Mario in-flight
-episodes restart.
+tensor ops still span all P rows (they are latency-bound: a smaller P saves little).  A Mario
+resume restarts every emulator and parks the retired ones again at once (:class:`Retirement`).
+
+Seeding, outputs, signals and checkpoints are the harness's
+(:class:`~introspective_dqn.runners.harness.RunContext`); on CartPole a resume continues bit for
+bit (the env is snapshotted), on Mario in-flight episodes restart.
 """
 
 from __future__ import annotations
