@@ -75,3 +75,40 @@ def test_a_retired_member_records_nothing_and_its_weights_stay(tmp_path, cfg_fac
     assert bool((w == w[0]).all()), "a retired member's weights moved"
     moving = torch.stack(sums[ends[first] - 1:])[:, max(ends, key=ends.get)]
     assert not bool((moving == moving[0]).all())  # the member still running does learn
+
+
+def test_a_resumed_runs_retired_members_are_parked_at_once():
+    """A Mario resume builds fresh emulators and resets them all; the members that had already
+    finished must not play again (Retirement parks them when it is built)."""
+    import gymnasium as gym
+
+    from introspective_dqn.envs.retire import Retirable
+    from introspective_dqn.runners.harness import EpisodeLog
+    from introspective_dqn.runners.q_lambda import Retirement
+
+    class Counting(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+        action_space = gym.spaces.Discrete(2)
+        steps = 0
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(1, np.float32), {}
+
+        def step(self, action):
+            self.steps += 1
+            return np.zeros(1, np.float32), 1.0, False, False, {}
+
+    env = gym.vector.SyncVectorEnv([lambda: Retirable(Counting()) for _ in range(3)],
+                                   autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    env.reset(seed=0)
+    log = EpisodeLog(3, [0, 1, 2], n_episodes=4)
+    log.count[:] = [4, 2, 4]  # members 0 and 2 had finished before the checkpoint
+    retired = Retirement(env, log, torch.device("cpu"))
+    assert retired.mask.tolist() == [True, False, True]
+    assert retired.active.tolist() == [False, True, False]
+    for _ in range(5):
+        env.step(np.zeros(3, dtype=np.int64))
+    assert [e.env.steps for e in env.envs] == [0, 5, 0]
+    assert not retired.update(np.array([1]))  # member 1's 3rd episode is not its last
+    log.count[1] = 4
+    assert retired.update(np.array([1])) and retired.mask.all()
