@@ -2,8 +2,8 @@
 vector env accepts the parked member (it would assert on stepping a finished sub-env)."""
 
 import gymnasium as gym
-import pytest
 import numpy as np
+import pytest
 
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.envs.retire import Retirable, retire_members
