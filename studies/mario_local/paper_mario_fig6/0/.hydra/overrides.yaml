@@ -1,0 +1,7 @@
+- experiment/condition=rlfd
+- +experiment=paper_mario_fig6
+- population=10
+- seed=0
+- train.episodes=300
+- env.max_steps=500
+- train.checkpoint_every=5000
