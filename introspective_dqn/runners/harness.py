@@ -57,6 +57,23 @@ CHECKPOINT_VERSION = 2
 _NOT_COMPARED = ("resume", "overwrite", "logging", "train", "threads")
 
 
+def _same_setting(key: str, saved, now) -> bool:
+    """A saved config value matches today's.  ``demos`` is a file path, made absolute from the
+    config directory, so a clone elsewhere (a later session, another machine) names the same
+    shipped file by another path: it matches when the file names agree and, where both files
+    exist, their bytes do."""
+    if saved == now:
+        return True
+    if key != "demos" or not (isinstance(saved, str) and isinstance(now, str)):
+        return False
+    if os.path.basename(saved) != os.path.basename(now) or not os.path.isfile(now):
+        return False
+    if not os.path.isfile(saved):
+        return True
+    with open(saved, "rb") as a, open(now, "rb") as b:
+        return a.read() == b.read()
+
+
 def with_new_defaults(saved: Any, now: Any) -> Any:
     """A checkpoint's saved config (a dict) with the fields that a later version of the config
     added, and that it therefore lacks, set to their defaults: a run resumes across such an
@@ -358,7 +375,7 @@ class RunContext:
         for job, saved_job in zip(self.jobs, saved_jobs, strict=True):
             now, saved = asdict(job.cfg), with_new_defaults(saved_job["config"], job.cfg)
             for key in sorted(set(saved) | set(now)):
-                if key not in _NOT_COMPARED and saved.get(key) != now.get(key):
+                if key not in _NOT_COMPARED and not _same_setting(key, saved.get(key), now.get(key)):
                     raise UserError(f"{self.out_dir} holds a checkpoint of a different run ({key} differs: "
                                     f"{saved.get(key)} vs {now.get(key)}); use another hydra.run.dir")
         if ckpt["finished"]:

@@ -121,3 +121,21 @@ def test_a_checkpoint_from_before_a_new_config_key_resumes_unless_the_key_is_set
     assert "\n" not in str(e.value)
     res = run_training(cfg_factory(*args), str(tmp_path))
     assert not res["stopped_early"] and load_checkpoint(tmp_path)["finished"]
+
+
+def test_a_moved_clone_names_the_same_demos_file_by_another_path(tmp_path):
+    """A checkpoint saved in one clone resumes in a clone elsewhere: ``demos`` is an absolute path,
+    compared by file name and content, not by its directory."""
+    from introspective_dqn.runners.harness import _same_setting
+
+    a, b = tmp_path / "a" / "demos.npz", tmp_path / "b" / "demos.npz"
+    for p in (a, b):
+        p.parent.mkdir()
+        p.write_bytes(b"same demos")
+    assert _same_setting("demos", str(a), str(b))
+    assert _same_setting("demos", str(tmp_path / "gone" / "demos.npz"), str(b))  # saved clone not here
+    b.write_bytes(b"other demos")
+    assert not _same_setting("demos", str(a), str(b))  # same name, other content
+    assert not _same_setting("demos", str(a), str(tmp_path / "b" / "other.npz"))
+    assert not _same_setting("demos", str(a), None) and not _same_setting("seed", 1, 2)
+    assert _same_setting("seed", 3, 3)
