@@ -12,6 +12,11 @@ members per process: its aggregate frames/s (P × frames / wall) against one mem
 learner and one of the stacked learner (target: ≥ 4× at P = 8, unshaped), and its shaping overheads
 at P (targets as above).  ``--env-steps`` also times one-step-per-member TorchRL env stepping for the neural
 Q(λ): ``step_and_maybe_reset`` directly vs a ``Collector`` with ``frames_per_batch=P``.
+
+With ``--population P`` it also times, in the same run, the embedding Φ query's GEMM alone (the
+log-domain ``[P, T, H+1+A] x [P, H+1+A, C]`` product and its max over C, T = ``train_frequency``
+rows per member, H = the penultimate width) against one unshaped stacked batch: the embedding
+overhead cannot fall below ``1 + GEMM / batch`` however cheap the rest of the shaping is.
 """
 
 from __future__ import annotations
@@ -54,6 +59,19 @@ def run_case(overrides: list[str], frames: int, capacity: int, population: int =
     print(f"    sampling {res['time_sampling']:.1f}s training {res['time_training']:.1f}s "
           f"refreshes {res['embedding_refreshes']}", flush=True)
     return population * frames / wall
+
+
+def gemm_floor(P: int, capacity: int, rows: int, dim: int, repeats: int = 30) -> float:
+    """Seconds of the embedding Φ query's GEMM and max (potential.py ``_fast_max``), best of 5 rounds."""
+    x, keys = torch.randn(P, rows, dim), torch.randn(P, dim, capacity)
+    torch.bmm(x, keys).amax(-1)
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            torch.bmm(x, keys).amax(-1)
+        best = min(best, (time.perf_counter() - t0) / repeats)
+    return best
 
 
 def bench_env_steps(P: int = 4, steps: int = 2000) -> None:
@@ -120,6 +138,14 @@ def main() -> None:
             print(f"aggregate frames/s, unshaped stacked P={P} / {ref} = {ratio:.2f}x (target >= 4x at P=8): "
                   f"{'OK' if ratio >= 4 else 'MISS'}")
         overheads(f"unshaped stacked P={P}", f" stacked P={P}")
+        with initialize_config_dir(config_dir=CONF, version_base=None):
+            c = compose("config", overrides=["agent=dqn", "qfunction=mlp"])
+        T, H, A = int(c.agent.train_frequency), int(c.qfunction.hidden[-1]), 2  # CartPole: 2 actions
+        batch = T / mine * P  # seconds of one unshaped stacked batch (T frames of each of P members)
+        gemm = gemm_floor(P, args.capacity, T, H + 1 + A)
+        print(f"embedding Φ GEMM [{P}, {T}, {H + 1 + A}] x [{P}, {H + 1 + A}, {args.capacity}] + max: "
+              f"{gemm * 1e3:.2f} ms against {batch * 1e3:.2f} ms for one unshaped stacked P={P} batch: "
+              f"the embedding overhead is at least {1 + gemm / batch:.2f}x from this GEMM alone")
     if args.env_steps:
         bench_env_steps()
 
