@@ -13,10 +13,11 @@ learner and one of the stacked learner (target: ≥ 4× at P = 8, unshaped), and
 at P (targets as above).  ``--env-steps`` also times one-step-per-member TorchRL env stepping for the neural
 Q(λ): ``step_and_maybe_reset`` directly vs a ``Collector`` with ``frames_per_batch=P``.
 
-With ``--population P`` it also times, in the same run, the embedding Φ query's GEMM alone (the
-log-domain ``[P, T, H+1+A] x [P, H+1+A, C]`` product and its max over C, T = ``train_frequency``
-rows per member, H = the penultimate width) against one unshaped stacked batch: the embedding
-overhead cannot fall below ``1 + GEMM / batch`` however cheap the rest of the shaping is.
+With ``--population P`` it also times, in the same run, the embedding Φ query's GEMM alone (a
+``QueuePotential.phi`` over a full queue of H-wide keys: the log-domain ``[P, T, H+1+A] x
+[P, H+1+A, C]`` product and its max over C, T = ``train_frequency`` rows per member, H = the
+penultimate width) against one unshaped stacked batch: the embedding overhead cannot fall below
+``1 + GEMM / batch`` however cheap the rest of the shaping is.
 """
 
 from __future__ import annotations
@@ -61,15 +62,27 @@ def run_case(overrides: list[str], frames: int, capacity: int, population: int =
     return population * frames / wall
 
 
-def gemm_floor(P: int, capacity: int, rows: int, dim: int, repeats: int = 30) -> float:
-    """Seconds of the embedding Φ query's GEMM and max (potential.py ``_fast_max``), best of 5 rounds."""
-    x, keys = torch.randn(P, rows, dim), torch.randn(P, dim, capacity)
-    torch.bmm(x, keys).amax(-1)
+def phi_query_floor(P: int, capacity: int, rows: int, dim: int, n_actions: int = 2, repeats: int = 30) -> float:
+    """Seconds of one Φ query of ``rows`` steps per member over a full queue of ``dim``-wide states,
+    through the project's own log-domain path (``QueuePotential.phi``), best of 5 rounds.  With
+    ``dim`` the penultimate width this is the embedding query's ``[P, rows, dim+1+A] x [P, dim+1+A, C]``
+    GEMM and its max (the entries' embeddings cached), without the embedding of the queries."""
+    from introspective_dqn.potential import QueuePotential
+    from introspective_dqn.queue import ExperienceQueue
+    from introspective_dqn.similarity import GaussianSimilarity
+
+    g = torch.Generator().manual_seed(0)
+    queue = ExperienceQueue(capacity, dim, population=P)
+    queue.insert(torch.randn(P, capacity, dim, generator=g), torch.randint(0, n_actions, (P, capacity), generator=g),
+                 torch.rand(P, capacity, generator=g) + 1.0)
+    potential = QueuePotential(queue, GaussianSimilarity(sigma=1.0), n_actions=n_actions)
+    obs, act = torch.randn(P, rows, dim, generator=g), torch.randint(0, n_actions, (P, rows), generator=g)
+    potential.phi(obs, act)  # prepares (and caches) the keys
     best = float("inf")
     for _ in range(5):
         t0 = time.perf_counter()
         for _ in range(repeats):
-            torch.bmm(x, keys).amax(-1)
+            potential.phi(obs, act)
         best = min(best, (time.perf_counter() - t0) / repeats)
     return best
 
@@ -142,8 +155,8 @@ def main() -> None:
             c = compose("config", overrides=["agent=dqn", "qfunction=mlp"])
         T, H, A = int(c.agent.train_frequency), int(c.qfunction.hidden[-1]), 2  # CartPole: 2 actions
         batch = T / mine * P  # seconds of one unshaped stacked batch (T frames of each of P members)
-        gemm = gemm_floor(P, args.capacity, T, H + 1 + A)
-        print(f"embedding Φ GEMM [{P}, {T}, {H + 1 + A}] x [{P}, {H + 1 + A}, {args.capacity}] + max: "
+        gemm = phi_query_floor(P, args.capacity, T, H, A)
+        print(f"Φ query over {H}-wide keys (the embedding's GEMM [{P}, {T}, {H + 1 + A}] x [{P}, {H + 1 + A}, {args.capacity}] + max): "
               f"{gemm * 1e3:.2f} ms against {batch * 1e3:.2f} ms for one unshaped stacked P={P} batch: "
               f"the embedding overhead is at least {1 + gemm / batch:.2f}x from this GEMM alone")
     if args.env_steps:
