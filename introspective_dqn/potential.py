@@ -69,11 +69,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from .queue import ExperienceQueue, rank_key
-from .similarity import EmbeddingSimilarity, Similarity
+from .similarity import MEDIAN_POINTS, EmbeddingSimilarity, Similarity
 
 __all__ = [
     "Potential",
@@ -241,6 +242,15 @@ def masked_max_potential(
         assert best_g is not None
         return torch.where(best_g == neg_inf, 0.0, best)
     return torch.where(best == neg_inf, 0.0, best)
+
+
+def _transposed(rows: Tensor) -> Tensor:
+    """``rows [P, C, D]`` as a contiguous ``[P, D, C]``.  On CPU through numpy, whose strided copy
+    took 18 ms against torch's ``.contiguous()`` 38 ms for ``[8, 10^4, 87]`` floats (one thread,
+    2026-12-17): the embedding keys' rebuild at every refresh.  Elsewhere torch's."""
+    if rows.device.type != "cpu" or rows.requires_grad:
+        return rows.transpose(1, 2).contiguous()
+    return torch.from_numpy(np.ascontiguousarray(rows.numpy().transpose(0, 2, 1)))
 
 
 def _place_in_member(member: Tensor) -> tuple[Tensor, int]:
@@ -458,7 +468,7 @@ class QueuePotential:
         # an entry with a negative action matches no query action (as in the masked kernel)
         log_w = torch.log(q.q.clamp(min=0.0)).masked_fill_(~q.valid | (q.action < 0), float("-inf"))
         rows = self._key_rows(q.obs, log_w, q.action.clamp(0, K - 1), K, None)
-        self._fast, self._fast_K = rows.transpose(1, 2).contiguous(), K
+        self._fast, self._fast_K = _transposed(rows), K
         self._overwritten = None
 
     def _fast_write(self, merge: tuple) -> bool:
@@ -797,8 +807,10 @@ class EmbeddingQueuePotential(QueuePotential):
                 h = self._embed_entries()
                 if sim.fixed_bandwidth is None:  # the median over the best-ranked entries, not over slot order,
                     # which depends on how the queue's merges were padded (on the other members)
-                    order = rank_key(q.q, q.stamp, q.valid).argsort(dim=1, descending=True)
-                    sim.update_bandwidth(h.gather(1, order[..., None].expand_as(h)), q.valid.gather(1, order))
+                    # (only the rows it reads are gathered: not the whole [P, C, H] cache)
+                    order = rank_key(q.q, q.stamp, q.valid).argsort(dim=1, descending=True)[:, :MEDIAN_POINTS]
+                    sim.update_bandwidth(h.gather(1, order[..., None].expand(*order.shape, h.shape[-1])),
+                                         q.valid.gather(1, order))
                 self._h, self._h_stamp, self._h_valid = h, q.stamp.clone(), q.valid.clone()
                 self._h_version = sim.version
         self._h_key = key

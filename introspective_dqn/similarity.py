@@ -41,7 +41,8 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
-__all__ = ["Similarity", "GaussianSimilarity", "EmbeddingSimilarity", "TileSimilarity", "median_bandwidth"]
+__all__ = ["Similarity", "GaussianSimilarity", "EmbeddingSimilarity", "TileSimilarity", "median_bandwidth",
+           "MEDIAN_POINTS"]
 
 #: Exponents below this give g = 0 exactly (avoids float32 denormals, see GaussianSimilarity).
 _UNDERFLOW = -80.0
@@ -290,7 +291,11 @@ class GaussianSimilarity(Similarity):
 
 
 # ------------------------------------------------------------------ neural / tile similarities
-def median_bandwidth(h: Tensor, valid: Tensor | None = None, max_points: int = 512) -> Tensor:
+#: the rows :func:`median_bandwidth` uses per member (its pairwise distances: ~131k per member)
+MEDIAN_POINTS = 512
+
+
+def median_bandwidth(h: Tensor, valid: Tensor | None = None, max_points: int = MEDIAN_POINTS) -> Tensor:
     """Median heuristic, per member: the median pairwise Euclidean distance of ``h [P, N, H]``.
 
     Uses the first ``max_points`` valid rows of each member, in slot order (no

@@ -10,6 +10,7 @@ from introspective_dqn.qfunctions.mlp import make_mlp_qnet
 from introspective_dqn.qfunctions.tile import TileCoder
 from introspective_dqn.queue import ExperienceQueue
 from introspective_dqn.similarity import (
+    MEDIAN_POINTS,
     EmbeddingSimilarity,
     GaussianSimilarity,
     TileSimilarity,
@@ -72,6 +73,27 @@ def test_median_heuristic():
     trunk, snap, sim, q, pot = setup()
     pot.embeddings()
     torch.testing.assert_close(sim.bw, median_bandwidth(snap(q.obs), q.valid))
+
+
+def test_median_heuristic_over_the_best_ranked_entries_of_a_large_queue():
+    """A queue holding more than MEDIAN_POINTS entries: the bandwidth is the median over its
+    MEDIAN_POINTS highest-q entries (FILTER's order), not over the first slots."""
+    torch.manual_seed(1)
+    trunk = make_mlp_qnet(4, 2, [16, 8])[0].module.requires_grad_(False)
+    sim = EmbeddingSimilarity(trunk)
+    n = 3 * MEDIAN_POINTS
+    q = ExperienceQueue(n, 4, 2)
+    # member 1's best entries lie far from the rest: their median distance differs from slot order's
+    obs = torch.randn(2, n, 4)
+    qv = torch.rand(2, n)
+    obs[1] = torch.where(qv[1, :, None] > 2 / 3, obs[1] * 5.0, obs[1])
+    q.insert(obs, torch.randint(0, 2, (2, n)), qv)
+    EmbeddingQueuePotential(q, sim).embeddings()
+    best = q.q.argsort(dim=1, descending=True)[:, :MEDIAN_POINTS]
+    h = trunk(q.obs)
+    want = median_bandwidth(h.gather(1, best[..., None].expand(2, MEDIAN_POINTS, h.shape[-1])))
+    torch.testing.assert_close(sim.bw, want)
+    assert not torch.allclose(want, median_bandwidth(h))  # the slots' first rows give another one
 
 
 def test_tile_similarity_is_fraction_of_shared_tiles():
