@@ -30,6 +30,7 @@ loops, DQN for the TorchRL one) and hands the rest to a :class:`RunContext`:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 import random
 import signal
@@ -57,11 +58,21 @@ CHECKPOINT_VERSION = 2
 _NOT_COMPARED = ("resume", "overwrite", "logging", "train", "threads")
 
 
-def _same_setting(key: str, saved, now) -> bool:
+def file_digest(path: Any) -> str | None:
+    """The SHA-256 of a file's bytes, or None where ``path`` names no file."""
+    if not isinstance(path, str) or not os.path.isfile(path):
+        return None
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).hexdigest()
+
+
+def _same_setting(key: str, saved, now, saved_digest: str | None = None) -> bool:
     """A saved config value matches today's.  ``demos`` is a file path, made absolute from the
     config directory, so a clone elsewhere (a later session, another machine) names the same
-    shipped file by another path: it matches when the file names agree and, where both files
-    exist, their bytes do."""
+    shipped file by another path: it matches when the file names agree and the bytes do, those
+    of the saved path where it still exists, else the digest the checkpoint saved of them
+    (``saved_digest``; a checkpoint without one, written before digests were kept, matches on the
+    name alone)."""
     if saved == now:
         return True
     if key != "demos" or not (isinstance(saved, str) and isinstance(now, str)):
@@ -69,7 +80,7 @@ def _same_setting(key: str, saved, now) -> bool:
     if os.path.basename(saved) != os.path.basename(now) or not os.path.isfile(now):
         return False
     if not os.path.isfile(saved):
-        return True
+        return saved_digest is None or saved_digest == file_digest(now)
     with open(saved, "rb") as a, open(now, "rb") as b:
         return a.read() == b.read()
 
@@ -346,6 +357,7 @@ class RunContext:
         self._checks = 0
         self._elapsed_before = 0.0
         self._t_start = self._last_log_t = time.perf_counter()
+        self._demos_digests = [file_digest(j.cfg.demos) for j in self.jobs]  # the demos this run loads
         self.ckpt, self.finished_summary = self._checkpoint_to_resume()
 
     # ------------------------------------------------------------------ setup
@@ -375,7 +387,8 @@ class RunContext:
         for job, saved_job in zip(self.jobs, saved_jobs, strict=True):
             now, saved = asdict(job.cfg), with_new_defaults(saved_job["config"], job.cfg)
             for key in sorted(set(saved) | set(now)):
-                if key not in _NOT_COMPARED and not _same_setting(key, saved.get(key), now.get(key)):
+                if key not in _NOT_COMPARED and not _same_setting(key, saved.get(key), now.get(key),
+                                                                  saved_job.get("demos_sha256")):
                     raise UserError(f"{self.out_dir} holds a checkpoint of a different run ({key} differs: "
                                     f"{saved.get(key)} vs {now.get(key)}); use another hydra.run.dir")
         if ckpt["finished"]:
@@ -430,7 +443,8 @@ class RunContext:
         """Every registered part plus the harness's own state, for :func:`save_checkpoint`."""
         return {
             "version": CHECKPOINT_VERSION, "finished": finished, "summary": summary, "config": asdict(self.cfg),
-            "jobs": [{"config": asdict(j.cfg), "out_dir": j.out_dir} for j in self.jobs],
+            "jobs": [{"config": asdict(j.cfg), "out_dir": j.out_dir, "demos_sha256": d}
+                     for j, d in zip(self.jobs, self._demos_digests, strict=True)],
             "parts": {name: save() for name, (save, _) in self._parts.items()},
             "episodes": self.episodes.state_dict(),
             "harness": {"last_log": self.last_log, "elapsed": self.elapsed(), "abs_td": self.abs_td.clone()},

@@ -1,5 +1,6 @@
 """The run harness: the stop hook, the final scalars of short runs, quiet progress bars, carried time."""
 
+import hashlib
 import subprocess
 import sys
 from pathlib import Path
@@ -139,3 +140,30 @@ def test_a_moved_clone_names_the_same_demos_file_by_another_path(tmp_path):
     assert not _same_setting("demos", str(a), str(tmp_path / "b" / "other.npz"))
     assert not _same_setting("demos", str(a), None) and not _same_setting("seed", 1, 2)
     assert _same_setting("seed", 3, 3)
+
+
+def test_a_checkpoint_whose_demos_file_is_gone_resumes_only_with_the_same_bytes(tmp_path, cfg_factory):
+    """The checkpoint keeps the SHA-256 of the demos it loaded: a clone whose saved demos path no
+    longer exists resumes with a file of that name only if its bytes are the ones the run used."""
+    import shutil
+
+    from introspective_dqn.config import UserError
+
+    a, b = tmp_path / "a" / "cartpole_10.npz", tmp_path / "b" / "cartpole_10.npz"
+    for p in (a, b):
+        p.parent.mkdir()
+        shutil.copy(ROOT / "data" / "demos" / "cartpole_10.npz", p)
+    run = tmp_path / "run"
+    args = ("shaping=introspective", "population=2", "train.episodes=100", *QUIET, "logging.tensorboard=false")
+    run_training(cfg_factory(*args, f"demos={a}"), str(run), stop_after=20)
+    saved = load_checkpoint(run)["jobs"][0]["demos_sha256"]
+    assert saved == hashlib.sha256(a.read_bytes()).hexdigest()
+    a.unlink()  # the first clone is gone
+    data = bytearray(b.read_bytes())
+    data[-1] ^= 0xFF  # same name, other bytes
+    b.write_bytes(bytes(data))
+    with pytest.raises(UserError, match="demos differs"):
+        run_training(cfg_factory(*args, f"demos={b}"), str(run))
+    shutil.copy(ROOT / "data" / "demos" / "cartpole_10.npz", b)
+    res = run_training(cfg_factory(*args, f"demos={b}"), str(run), stop_after=20)
+    assert res["stopped_early"]  # resumed (and stopped again), not refused
