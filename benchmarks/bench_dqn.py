@@ -1,6 +1,7 @@
 """DQN frames/s: unshaped vs introspective (raw and embedding similarity) at queue capacity C.
 
     python benchmarks/bench_dqn.py [--frames 15000] [--capacity 10000] [--repeats 1] [--population P]
+    python benchmarks/bench_dqn.py --population P --floor-only
 
 With ``--repeats N`` the cases run round-robin N times and each case's best run counts.
 
@@ -17,7 +18,8 @@ With ``--population P`` it also times, in the same run, the embedding Φ query's
 ``QueuePotential.phi`` over a full queue of H-wide keys: the log-domain ``[P, T, H+1+A] x
 [P, H+1+A, C]`` product and its max over C, T = ``train_frequency`` rows per member, H = the
 penultimate width) against one unshaped stacked batch: the embedding overhead cannot fall below
-``1 + GEMM / batch`` however cheap the rest of the shaping is.
+``1 + GEMM / batch`` however cheap the rest of the shaping is.  It then times the same query with
+T/2, 2T and 4T rows per member: how much of its cost is per query rather than per row.
 """
 
 from __future__ import annotations
@@ -110,6 +112,29 @@ def bench_env_steps(P: int = 4, steps: int = 2000) -> None:
           f"Collector(frames_per_batch=P) {via:.0f}  ({direct / via:.2f}x)")
 
 
+def floor_report(P: int, capacity: int, unshaped_fps: float | None) -> None:
+    """The embedding Φ query alone (:func:`phi_query_floor`) at T = ``train_frequency`` rows per
+    member, against one unshaped stacked batch where its frames/s is given, and at T/2, 2T, 4T rows."""
+    register_configs()
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        c = compose("config", overrides=["agent=dqn", "qfunction=mlp"])
+    T, H, A = int(c.agent.train_frequency), int(c.qfunction.hidden[-1]), 2  # CartPole: 2 actions
+    gemm = phi_query_floor(P, capacity, T, H, A)
+    head = (f"Φ query over {H}-wide keys (the embedding's GEMM [{P}, {T}, {H + 1 + A}] x [{P}, {H + 1 + A}, {capacity}]"
+            f" + max): {gemm * 1e3:.2f} ms")
+    if unshaped_fps is None:
+        print(head)
+    else:
+        batch = T / unshaped_fps * P  # seconds of one unshaped stacked batch (T frames of each of P members)
+        print(f"{head} against {batch * 1e3:.2f} ms for one unshaped stacked P={P} batch: "
+              f"the embedding overhead is at least {1 + gemm / batch:.2f}x from this GEMM alone")
+    rows = {n: phi_query_floor(P, capacity, n, H, A) for n in (max(1, T // 2), 2 * T, 4 * T)}
+    print("the same query with other numbers of rows per member: "
+          + ", ".join(f"{n} rows {t * 1e3:.2f} ms" for n, t in sorted({T: gemm, **rows}.items()))
+          + f" ({rows[4 * T] / gemm:.2f}x the time for 4x the rows: much of the cost is per query, in the pass "
+          "over the keys, not per row)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=15000)
@@ -118,8 +143,15 @@ def main() -> None:
     ap.add_argument("--population", type=int, default=None,
                     help="also time the stacked learner with this many members per process")
     ap.add_argument("--env-steps", action="store_true")
+    ap.add_argument("--floor-only", action="store_true",
+                    help="with --population: time only the embedding Φ query (no training runs)")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.floor_only:
+        if args.population is None:
+            ap.error("--floor-only needs --population P")
+        floor_report(args.population, args.capacity, None)
+        return
     cases = {name: (ov, 1) for name, ov in CASES.items()}
     P = args.population
     if P is not None:
@@ -151,14 +183,7 @@ def main() -> None:
             print(f"aggregate frames/s, unshaped stacked P={P} / {ref} = {ratio:.2f}x (target >= 4x at P=8): "
                   f"{'OK' if ratio >= 4 else 'MISS'}")
         overheads(f"unshaped stacked P={P}", f" stacked P={P}")
-        with initialize_config_dir(config_dir=CONF, version_base=None):
-            c = compose("config", overrides=["agent=dqn", "qfunction=mlp"])
-        T, H, A = int(c.agent.train_frequency), int(c.qfunction.hidden[-1]), 2  # CartPole: 2 actions
-        batch = T / mine * P  # seconds of one unshaped stacked batch (T frames of each of P members)
-        gemm = phi_query_floor(P, args.capacity, T, H, A)
-        print(f"Φ query over {H}-wide keys (the embedding's GEMM [{P}, {T}, {H + 1 + A}] x [{P}, {H + 1 + A}, {args.capacity}] + max): "
-              f"{gemm * 1e3:.2f} ms against {batch * 1e3:.2f} ms for one unshaped stacked P={P} batch: "
-              f"the embedding overhead is at least {1 + gemm / batch:.2f}x from this GEMM alone")
+        floor_report(P, args.capacity, mine)
     if args.env_steps:
         bench_env_steps()
 
