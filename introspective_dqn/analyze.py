@@ -5,7 +5,10 @@ Usage::
     python -m introspective_dqn.analyze SWEEP_DIR [SWEEP_DIR ...] [--baseline KEY=VALUE[,...]]
         [--out DIR] [--metric return|length|shaped_return] [--threshold X] [--block 100]
         [--last 100] [--ignore KEY ...] [--keep-constant] [--x episodes|env_steps|both]
-        [--figure NAME]
+        [--figure NAME] [--episodes N]
+
+``--episodes N`` keeps each run's first N episodes only, so that conditions run for different
+numbers of episodes are summarised (final window, AUC, blocks, curves) at one budget.
 
 Input (the training code's contract): each job directory holds ``metrics.csv`` (one row
 per finished episode per population member: ``member, seed, episode, env_steps, return,
@@ -102,6 +105,7 @@ __all__ = [
     "constant_overrides",
     "display_name",
     "find_jobs",
+    "first_episodes",
     "load_sweep",
     "main",
     "plot_curves",
@@ -621,6 +625,12 @@ def truncate_common(df: pd.DataFrame, quiet: bool = False) -> pd.DataFrame:
     return df[df["idx"] < n_common].reset_index(drop=True)
 
 
+def first_episodes(df: pd.DataFrame, n: int) -> pd.DataFrame:
+    """Each run's (condition and seed's) first ``n`` episodes, in episode order (``--episodes``)."""
+    df = df.sort_values(["condition", "seed", "episode"], kind="stable")
+    return df[df.groupby(["condition", "seed"]).cumcount() < n].reset_index(drop=True)
+
+
 def run_matrix(df: pd.DataFrame, condition: str, column: str = "return", n: int | None = None):
     """``(seeds, values [n_seeds, n_episodes])`` of one condition of a :func:`truncate_common` table.
 
@@ -977,6 +987,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--metric", choices=METRICS, default="return")
     p.add_argument("--threshold", type=float, help="report episodes until the running mean reaches this")
     p.add_argument("--window", type=int, default=100, help="running-mean window for --threshold (100)")
+    p.add_argument("--episodes", type=int, metavar="N",
+                   help="use only each run's first N episodes (conditions compared at one budget)")
     p.add_argument("--block", type=int, default=100, help="episodes per t-test block (100)")
     p.add_argument("--last", type=int, default=100, help="episodes averaged for final performance (100)")
     p.add_argument("--smooth", type=int, default=100, help="running-mean window of the plotted curves (100)")
@@ -1021,6 +1033,8 @@ def _run(args: argparse.Namespace) -> int:
     for flag in ("block", "last", "window", "smooth", "n_boot"):
         if getattr(args, flag) < 1:
             raise AnalysisError(f"--{flag.replace('_', '-')} must be >= 1")
+    if args.episodes is not None and args.episodes < 1:
+        raise AnalysisError("--episodes must be >= 1")
     for d in args.sweep_dirs:
         if not Path(d).is_dir():
             raise AnalysisError(f"{d}: not a directory")
@@ -1030,6 +1044,8 @@ def _run(args: argparse.Namespace) -> int:
 
     df = load_sweep(args.sweep_dirs, ignore=args.ignore, metric=args.metric,
                     progress=not args.no_progress, exclude=out, drop_constant=not args.keep_constant)
+    if args.episodes is not None:
+        df = first_episodes(df, args.episodes)
     # fail before writing anything
     base = choose_baseline(df["condition"], args.baseline, df.attrs["constant_overrides"])
     summary = summarize(

@@ -514,3 +514,21 @@ def test_cli_sweep_dirs_without_the_baseline_get_their_figure(tmp_path):
                          "--block", "10", "--last", "10", "--no-progress"]) == 0
     out = tmp_path / "a" / "analysis"
     assert (out / "curves_a_episodes.png").exists() and (out / "curves_b_episodes.png").exists()
+
+
+def test_episodes_option_compares_every_condition_at_one_budget(tmp_path, capsys):
+    """``--episodes N``: a 300-episode baseline against a 100-episode condition is summarised over
+    the first 100 episodes of both (its final window is episodes 1-100, not 201-300)."""
+    rng = np.random.default_rng(0)
+    write_job(tmp_path / "0", [BASE, "seed=0", "population=4"], 0, 4, 300, 0.0, rng)
+    write_job(tmp_path / "1", [BIG, "seed=0", "population=4"], 0, 4, 100, 20.0, rng)
+    out = tmp_path / "out"
+    assert analyze.main([str(tmp_path), "--episodes", "100", "--last", "50", "--out", str(out),
+                         "--n-boot", "100", "--x", "episodes", "--no-progress"]) == 0
+    tidy = pd.read_csv(out / "tidy.csv")
+    assert tidy.groupby(["condition", "seed"]).size().eq(100).all()
+    s = pd.read_csv(out / "summary.csv")
+    base = s[s["condition"] == BASE].iloc[0]
+    early = tidy[(tidy["condition"] == BASE) & (tidy["episode"] >= 50)].groupby("seed")["return"].mean().mean()
+    assert base["episodes"] == 100 and base["final_mean"] == pytest.approx(early)
+    assert _cli_error([str(tmp_path), "--episodes", "0", "--out", str(out)], capsys).endswith("--episodes must be >= 1")
