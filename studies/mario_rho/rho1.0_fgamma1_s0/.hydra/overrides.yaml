@@ -1,0 +1,9 @@
+- +experiment=paper_mario_fig5
+- experiment/condition=introspective_rho1.0
+- shaping.gamma=1.0
+- population=3
+- seed=0
+- train.episodes=150
+- env.max_steps=500
+- train.checkpoint_every=5000
+- logging.progress=false
