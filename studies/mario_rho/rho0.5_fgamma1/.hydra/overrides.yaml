@@ -1,0 +1,10 @@
+- +experiment=paper_mario_fig5
+- experiment/condition=introspective_rho0.2
+- shaping.rho=0.5
+- shaping.gamma=1.0
+- population=5
+- seed=0
+- train.episodes=150
+- env.max_steps=500
+- train.checkpoint_every=5000
+- logging.progress=false
