@@ -20,6 +20,10 @@ skipped (δ = 0, nothing recorded, no rows), and the run stops with its slowest 
 tensor ops still span all P rows (they are latency-bound: a smaller P saves little).  A Mario
 resume restarts every emulator and parks the retired ones again at once (:class:`Retirement`).
 
+The whole run is under ``torch.inference_mode()`` (the tile path has no autograd): its eager ops
+skip autograd's version-counter bookkeeping, which made the unshaped loop 1.17× faster at P = 32
+and 1.09–1.19× at P = 256 (interleaved A/B, docs/experiments.md, "Speed").
+
 Seeding, outputs, signals and checkpoints are the harness's
 (:class:`~introspective_dqn.runners.harness.RunContext`); on CartPole a resume continues bit for
 bit (the env is snapshotted), on Mario in-flight episodes restart.
@@ -79,6 +83,7 @@ class Retirement:
         return True
 
 
+@torch.inference_mode()  # no autograd on this path: ops skip the version counters (module docstring)
 def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, jobs: list[Job] | None = None):
     """Train ``cfg``'s population in ``out_dir``; returns its summary.  With ``jobs`` (the population
     launcher), ``cfg`` is :func:`~introspective_dqn.runners.harness.population_config` of them, each
