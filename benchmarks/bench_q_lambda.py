@@ -58,7 +58,9 @@ def learner(P: int, total_steps: int, overrides: list[str]) -> float:
 
 def whole_run(P: int, episodes: int, overrides: list[str]) -> tuple[float, int]:
     """Agent-steps/s over a whole P-member run of ``episodes`` episodes (episodes lengthen as
-    the agents learn, so resets get rarer than in the fixed-step measurement)."""
+    the agents learn, so resets get rarer than in the fixed-step measurement).  The steps are the
+    members' own (their episode lengths summed): a member that has finished its episodes retires
+    and its later loop steps are skipped, so they are not counted."""
     with initialize_config_dir(config_dir=CONF, version_base=None):
         d = compose("config", overrides=[f"population={P}", f"train.episodes={episodes}",
                                          "logging.progress=false", "logging.tensorboard=false", *overrides])
@@ -67,7 +69,7 @@ def whole_run(P: int, episodes: int, overrides: list[str]) -> tuple[float, int]:
         t0 = time.perf_counter()
         res = train_q_lambda(cfg, out)
         dt = time.perf_counter() - t0
-    return res["agent_steps"] / dt, res["agent_steps"]
+    return res["episode_steps"] / dt, res["episode_steps"]
 
 
 def main() -> None:

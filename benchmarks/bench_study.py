@@ -1,6 +1,20 @@
-"""A whole study in one process: the reduced Fig. 2 sweep under hydra/launcher=population vs joblib.
+"""Issue 13's targets from one invocation: the batched study, P-scaling, the env ratio, the shaping overhead.
 
-The sweep is ``+experiment=paper_cartpole_fig2`` (shaping none|introspective × λ 0.25, 0.4, 0.5,
+Cases (``--cases``, default all), each interleaved with its baseline round by round:
+
+* ``study``: the reduced Fig. 2 sweep under ``hydra/launcher=population`` against joblib (below);
+  target ≥ 6×.
+* ``scaling``: aggregate agent-steps/s of a whole run from scratch (``--scaling-episodes`` per
+  member, unshaped) at P = 256 against P = 32; target ≥ 6×.
+* ``env``: P = 32 from scratch (``--env-frames`` steps per member, unshaped) against gymnasium's
+  vectorised CartPole stepped with random actions at P = 32; target ≥ 0.25.
+* ``shaping``: P = 32, ``--shaping-episodes`` per member, the introspective loop with every part on
+  (ρ = 0 and a demo-filled queue of C = 1000: the unshaped trajectory, as in
+  bench_shaping_parts.py) against the unshaped loop; the time ratio, target ≤ 1.3×.
+
+The last three run in this process on one thread; ``study`` runs Hydra multiruns in subprocesses.
+
+The study sweep is ``+experiment=paper_cartpole_fig2`` (shaping none|introspective × λ 0.25, 0.4, 0.5,
 0.8: 8 conditions), ``--seeds`` seeds and ``--episodes`` episodes per condition.  The joblib side
 runs it in today's preset form: one job per condition with ``population=SEEDS`` on the preset's 2
 workers.  The population side runs the same 8 jobs under ``hydra/launcher=population``, which
@@ -8,7 +22,7 @@ batches the 4 λ of each shaping into one population (2 populations, on 2 worker
 run in this one invocation, alternating round by round; every job's ``metrics.csv`` (all columns
 but ``wall_time``) is checked identical between the two; the time ratio is printed.
 
-    python benchmarks/bench_study.py [--seeds 30] [--episodes 200] [--repeats 1]
+    python benchmarks/bench_study.py [--seeds 30] [--episodes 200] [--repeats 1] [--cases study,scaling,env,shaping]
 """
 
 from __future__ import annotations
@@ -21,7 +35,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_q_lambda import env_only, learner, whole_run  # noqa: E402
+from bench_shaping_parts import DEMOS  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
+CASES = ("study", "scaling", "env", "shaping")
 
 
 def sweep(out: Path, launcher: list[str], seeds: int, episodes: int) -> float:
@@ -41,12 +63,7 @@ def rows(job: Path) -> list[dict]:
         return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(fh)]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=30)
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--repeats", type=int, default=1)
-    args = ap.parse_args()
+def study(args) -> None:
     best = {"joblib": float("inf"), "population": float("inf")}
     for r in range(args.repeats):
         with tempfile.TemporaryDirectory() as d:
@@ -58,9 +75,86 @@ def main() -> None:
         best["joblib"], best["population"] = min(best["joblib"], t_job), min(best["population"], t_pop)
         print(f"round {r}: joblib (8 jobs x population={args.seeds}, 2 workers) {t_job:.1f} s, "
               f"population launcher (2 populations of {4 * args.seeds}) {t_pop:.1f} s: {t_job / t_pop:.2f}x faster")
-    print(f"reduced Fig. 2 ({args.seeds} seeds x {args.episodes} episodes), best of {args.repeats}: joblib "
-          f"{best['joblib']:.1f} s, population {best['population']:.1f} s, ratio {best['joblib'] / best['population']:.2f}x "
-          f"(identical rows in every job)")
+    ratio = best["joblib"] / best["population"]
+    print(f"study: reduced Fig. 2 ({args.seeds} seeds x {args.episodes} episodes), best of {args.repeats}: joblib "
+          f"{best['joblib']:.1f} s, population {best['population']:.1f} s, ratio {ratio:.2f}x "
+          f"(identical rows in every job; target >= 6x: {'met' if ratio >= 6 else 'NOT met'})")
+
+
+def interleaved(args, name: str, base, case) -> list[tuple[float, float]]:
+    """``repeats`` rounds of (baseline, case) rates, in that order each round."""
+    out = []
+    for r in range(args.repeats):
+        b, c = base(), case()
+        out.append((b, c))
+        print(f"round {r}: {name}: baseline {b:,.0f}, case {c:,.0f} agent-steps/s")
+    return out
+
+
+def best(pairs: list[tuple[float, float]]) -> tuple[float, float]:
+    return max(b for b, _ in pairs), max(c for _, c in pairs)
+
+
+def scaling(args) -> None:
+    runs = {}
+
+    def run(P):
+        sps, runs[P] = whole_run(P, args.scaling_episodes, ["shaping=none"])
+        return sps
+
+    b, c = best(interleaved(args, "scaling, P=32 then P=256", lambda: run(32), lambda: run(256)))
+    ratio = c / b
+    print(f"scaling: whole runs from scratch, {args.scaling_episodes} episodes per member, unshaped, the members' "
+          f"own steps (episode lengths summed): P=32 {b:,.0f} ({runs[32]:,} agent-steps), P=256 {c:,.0f} "
+          f"({runs[256]:,}) agent-steps/s, ratio {ratio:.2f}x "
+          f"(target >= 6x: {'met' if ratio >= 6 else 'NOT met'})")
+
+
+def env(args) -> None:
+    steps = 32 * args.env_frames
+    b, c = best(interleaved(args, "env, random-action env then Q(λ)", lambda: env_only(32, steps),
+                            lambda: learner(32, steps, ["shaping=none"])))
+    ratio = c / b
+    print(f"env: P=32 from scratch, {args.env_frames} steps per member, unshaped: Q(λ) {c:,.0f} against the "
+          f"random-action vector env {b:,.0f} agent-steps/s, ratio {ratio:.3f} "
+          f"(target >= 0.25: {'met' if ratio >= 0.25 else 'NOT met'})")
+
+
+def shaping(args) -> None:
+    shaped = ["shaping=introspective", "shaping.rho=0.0", f"demos={DEMOS}", "shaping.capacity=1000"]
+    n = {}
+
+    def run(name, overrides):
+        sps, n[name] = whole_run(32, args.shaping_episodes, overrides)
+        return sps
+
+    b, c = best(interleaved(args, "shaping, unshaped then all parts", lambda: run("base", ["shaping=none"]),
+                            lambda: run("shaped", shaped)))
+    assert n["base"] == n["shaped"], f"shaped {n['shaped']} agent-steps, unshaped {n['base']}: not the same trajectory"
+    ratio = b / c
+    print(f"shaping: P=32, C=1000, {args.shaping_episodes} episodes per member ({n['base']:,} agent-steps, the same "
+          f"trajectory): unshaped {b:,.0f}, every shaping part {c:,.0f} agent-steps/s, time ratio {ratio:.2f}x "
+          f"(target <= 1.3x: {'met' if ratio <= 1.3 else 'NOT met'})")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=30)
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated subset of {','.join(CASES)}")
+    ap.add_argument("--scaling-episodes", type=int, default=100)
+    ap.add_argument("--env-frames", type=int, default=3000)
+    ap.add_argument("--shaping-episodes", type=int, default=100)
+    args = ap.parse_args()
+    cases = args.cases.split(",")
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        ap.error(f"unknown case(s) {','.join(unknown)}; choose from {','.join(CASES)}")
+    torch.set_num_threads(1)
+    for name in CASES:
+        if name in cases:
+            globals()[name](args)
 
 
 if __name__ == "__main__":

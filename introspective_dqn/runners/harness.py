@@ -181,8 +181,10 @@ def summarize_run(lengths, returns, t, P, elapsed, stopped_early) -> dict:
         "std_last100_length": float(np.std(last)) if last else nan,
         "mean_last100_return": float(np.mean(last_r)) if last_r else nan,
         "std_last100_return": float(np.std(last_r)) if last_r else nan,
-        "agent_steps": int(t) * P,
+        "agent_steps": int(t) * P,  # P steps per loop step, a retired member's skipped ones included
         "sps": int(t) * P / max(elapsed, 1e-9),
+        # the members' steps in finished episodes: an episode-budget run's real work (retired members skip)
+        "episode_steps": int(sum(sum(x) for x in lengths)),
         "stopped_early": stopped_early,
     }
 

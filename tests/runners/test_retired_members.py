@@ -112,3 +112,14 @@ def test_a_resumed_runs_retired_members_are_parked_at_once():
     assert not retired.update(np.array([1]))  # member 1's 3rd episode is not its last
     log.count[1] = 4
     assert retired.update(np.array([1])) and retired.mask.all()
+
+
+def test_the_summary_counts_the_members_own_steps_not_the_skipped_ones(tmp_path, cfg_factory):
+    """``episode_steps`` is the sum of the rows' lengths (the work done); ``agent_steps`` = P × the
+    loop's steps, which also counts the steps a retired member skips."""
+    res = run_training(cfg_factory(*BASE, "shaping=none"), str(tmp_path))
+    with open(tmp_path / "metrics.csv") as fh:
+        lengths = [int(r["length"]) for r in csv.DictReader(fh)]
+    ends = last_episode_end(tmp_path)
+    assert res["episode_steps"] == sum(lengths)
+    assert res["agent_steps"] == 3 * max(ends.values()) > res["episode_steps"]
