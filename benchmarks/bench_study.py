@@ -12,7 +12,11 @@ Cases (``--cases``, default all), each interleaved with its baseline round by ro
   (ρ = 0 and a demo-filled queue of C = 1000: the unshaped trajectory, as in
   bench_shaping_parts.py) against the unshaped loop; the time ratio, target ≤ 1.3×.
 
-The last three run in this process on one thread; ``study`` runs Hydra multiruns in subprocesses.
+* ``compact``: a whole run from scratch at P = 256 (``--scaling-episodes`` per member, unshaped)
+  shrinking its batch to the members still training (``train.compact=true``, the default) against
+  keeping every row (``train.compact=false``); the same member-steps, the time ratio.
+
+The last four run in this process on one thread; ``study`` runs Hydra multiruns in subprocesses.
 
 The study sweep is ``+experiment=paper_cartpole_fig2`` (shaping none|introspective × λ 0.25, 0.4, 0.5,
 0.8: 8 conditions), ``--seeds`` seeds and ``--episodes`` episodes per condition.  The joblib side
@@ -23,6 +27,7 @@ run in this one invocation, alternating round by round; every job's ``metrics.cs
 but ``wall_time``) is checked identical between the two; the time ratio is printed.
 
     python benchmarks/bench_study.py [--seeds 30] [--episodes 200] [--repeats 1] [--cases study,scaling,env,shaping]
+        [--override train.compact=false]
 """
 
 from __future__ import annotations
@@ -43,13 +48,13 @@ from bench_q_lambda import env_only, learner, whole_run  # noqa: E402
 from bench_shaping_parts import DEMOS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = ("study", "scaling", "env", "shaping")
+CASES = ("study", "scaling", "env", "shaping", "compact")
 
 
-def sweep(out: Path, launcher: list[str], seeds: int, episodes: int) -> float:
+def sweep(out: Path, launcher: list[str], seeds: int, episodes: int, extra: list[str]) -> float:
     cmd = [sys.executable, "-m", "introspective_dqn.train", "-m", "+experiment=paper_cartpole_fig2", *launcher,
            f"population={seeds}", f"train.episodes={episodes}", "logging.tensorboard=false",
-           "logging.progress=false", f"hydra.sweep.dir={out}"]
+           "logging.progress=false", f"hydra.sweep.dir={out}", *extra]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     dt = time.perf_counter() - t0
@@ -67,9 +72,9 @@ def study(args) -> None:
     best = {"joblib": float("inf"), "population": float("inf")}
     for r in range(args.repeats):
         with tempfile.TemporaryDirectory() as d:
-            t_job = sweep(Path(d) / "joblib", [], args.seeds, args.episodes)  # the preset's joblib2
+            t_job = sweep(Path(d) / "joblib", [], args.seeds, args.episodes, args.override)  # the preset's joblib2
             t_pop = sweep(Path(d) / "pop", ["hydra/launcher=population", "hydra.launcher.n_workers=2"],
-                          args.seeds, args.episodes)
+                          args.seeds, args.episodes, args.override)
             for j in range(8):
                 assert rows(Path(d) / "joblib" / str(j)) == rows(Path(d) / "pop" / str(j)), f"job {j} differs"
         best["joblib"], best["population"] = min(best["joblib"], t_job), min(best["population"], t_pop)
@@ -99,7 +104,7 @@ def scaling(args) -> None:
     runs = {}
 
     def run(P):
-        sps, runs[P] = whole_run(P, args.scaling_episodes, ["shaping=none"])
+        sps, runs[P] = whole_run(P, args.scaling_episodes, ["shaping=none", *args.override])
         return sps
 
     b, c = best(interleaved(args, "scaling, P=32 then P=256", lambda: run(32), lambda: run(256)))
@@ -113,7 +118,7 @@ def scaling(args) -> None:
 def env(args) -> None:
     steps = 32 * args.env_frames
     b, c = best(interleaved(args, "env, random-action env then Q(λ)", lambda: env_only(32, steps),
-                            lambda: learner(32, steps, ["shaping=none"])))
+                            lambda: learner(32, steps, ["shaping=none", *args.override])))
     ratio = c / b
     print(f"env: P=32 from scratch, {args.env_frames} steps per member, unshaped: Q(λ) {c:,.0f} against the "
           f"random-action vector env {b:,.0f} agent-steps/s, ratio {ratio:.3f} "
@@ -128,13 +133,27 @@ def shaping(args) -> None:
         sps, n[name] = whole_run(32, args.shaping_episodes, overrides)
         return sps
 
-    b, c = best(interleaved(args, "shaping, unshaped then all parts", lambda: run("base", ["shaping=none"]),
-                            lambda: run("shaped", shaped)))
+    b, c = best(interleaved(args, "shaping, unshaped then all parts",
+                            lambda: run("base", ["shaping=none", *args.override]),
+                            lambda: run("shaped", [*shaped, *args.override])))
     assert n["base"] == n["shaped"], f"shaped {n['shaped']} agent-steps, unshaped {n['base']}: not the same trajectory"
     ratio = b / c
     print(f"shaping: P=32, C=1000, {args.shaping_episodes} episodes per member ({n['base']:,} agent-steps, the same "
           f"trajectory): unshaped {b:,.0f}, every shaping part {c:,.0f} agent-steps/s, time ratio {ratio:.2f}x "
           f"(target <= 1.3x: {'met' if ratio <= 1.3 else 'NOT met'})")
+
+
+def compact(args) -> None:
+    n = {}
+
+    def run(mode):
+        sps, n[mode] = whole_run(256, args.scaling_episodes, ["shaping=none", f"train.compact={mode}", *args.override])
+        return sps
+
+    b, c = best(interleaved(args, "compact, every row kept then shrinking", lambda: run("false"), lambda: run("true")))
+    assert n["false"] == n["true"], f"shrinking ran {n['true']} member-steps, keeping every row {n['false']}"
+    print(f"compact: P=256, {args.scaling_episodes} episodes per member from scratch ({n['true']:,} member-steps, "
+          f"the same in both): every row kept {b:,.0f}, shrinking {c:,.0f} member-steps/s: {c / b:.2f}x faster")
 
 
 def main() -> None:
@@ -146,6 +165,8 @@ def main() -> None:
     ap.add_argument("--scaling-episodes", type=int, default=100)
     ap.add_argument("--env-frames", type=int, default=3000)
     ap.add_argument("--shaping-episodes", type=int, default=100)
+    ap.add_argument("--override", action="append", default=[],
+                    help="a Hydra override for every case, e.g. train.compact=false (repeatable)")
     args = ap.parse_args()
     cases = args.cases.split(",")
     unknown = sorted(set(cases) - set(CASES))

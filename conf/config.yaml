@@ -22,6 +22,7 @@ train:
   episodes: 200
   frames: null
   checkpoint_every: null   # env steps per member between checkpoints (null: on signal/end only)
+  compact: true            # tile Q(lambda): rebuild the batch for the members still training (same rows)
 
 logging:
   tensorboard: true

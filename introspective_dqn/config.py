@@ -320,6 +320,9 @@ class TrainConfig:
     #: write checkpoint.pt (atomically) every this many env steps per member (None: only on
     #: a signal and at the end)
     checkpoint_every: int | None = None
+    #: tile Q(λ): when at most half of a population's rows are members still training, rebuild it
+    #: for those alone (runners/compaction.py; the same rows either way). false: keep every row
+    compact: bool = True
 
     def __post_init__(self):
         _check(self.checkpoint_every is None or self.checkpoint_every >= 1,

@@ -172,7 +172,8 @@ def test_rho_schedule_decays(cfg_factory, tmp_path, monkeypatch):
                       "shaping.rho_schedule=linear", "shaping.rho_end=0.0", "shaping.rho_decay_episodes=8", *QUIET)
     train_q_lambda(cfg, str(tmp_path))
     assert seen[0].tolist() == pytest.approx([0.4, 0.4])
-    assert seen[-1].tolist() == pytest.approx([0.0, 0.0])
+    # the last ρ set is the members' still training (a shrunk batch: runners/compaction.py)
+    assert seen[-1].numel() in (1, 2) and seen[-1].tolist() == pytest.approx([0.0] * seen[-1].numel())
     sh = cfg.shaping
     sh.rho_schedule = "exponential"
     import torch

@@ -307,6 +307,30 @@ class WatkinsQLambda(nn.Module):
         self.t = t + 1
         return delta
 
+    def moved_members(self, state: dict, old: torch.Tensor, new: torch.Tensor, K: int) -> dict:
+        """``state`` (this class's ``state_dict``, its member rows those of the members at positions
+        ``old [R]`` of their population) for the same members at positions ``new [R]`` of a
+        population with a ring of ``K`` steps (runners/compaction.py).  The traces hold member-global
+        indices (``member · F + feature``, and that times A plus the action), which move by the
+        positions' difference; a smaller ring drops slots that none of these members uses (member
+        k's ring is its slots 0 … K_k − 1), a larger one adds empty slots."""
+        F, A = self.qfn.n_features, self._A
+        shift = (new - old).to(torch.int64)[:, None, None]
+        row, flat, trace = state["tr_row"], state["tr_flat"], state["trace"]
+        used = row >= 0
+        row = torch.where(used, row + shift * F, row)
+        flat = torch.where(used, flat + shift * (F * A), torch.zeros_like(flat))
+        k_in = row.shape[1]
+        if K < k_in:
+            if bool(used[:, K:].any()):
+                raise ValueError(f"WatkinsQLambda.moved_members: a ring of {K} steps drops used trace slots")
+            row, flat, trace = row[:, :K], flat[:, :K], trace[:, :K]
+        elif K > k_in:
+            pad = (0, 0, 0, K - k_in)
+            row = torch.nn.functional.pad(row, pad, value=-1)
+            flat, trace = torch.nn.functional.pad(flat, pad), torch.nn.functional.pad(trace, pad)
+        return {**state, "tr_row": row.contiguous(), "tr_flat": flat.contiguous(), "trace": trace.contiguous()}
+
     def reset_traces(self, mask: torch.Tensor) -> None:
         """Kill the traces of members in ``mask`` now."""
         self.trace.masked_fill_(mask[:, None, None], 0.0)

@@ -215,13 +215,21 @@ class LinearQ(nn.Module):
         shape = (population, coder.n_features, n_actions)
         w0 = torch.zeros(shape, device=device) if init == 0.0 else torch.full(shape, init / coder.n_active, device=device)
         self.weight = nn.Parameter(w0, requires_grad=False)
-        self.register_buffer("member_base", torch.arange(population, device=device)[:, None] * coder.n_features)
+        # derived from the population size alone: never saved nor loaded (a checkpoint of another
+        # population size, or a population rebuilt for fewer members, keeps its own)
+        self.register_buffer("member_base", torch.arange(population, device=device)[:, None] * coder.n_features,
+                             persistent=False)
         # Tile coders can add a float base inside their matmul (one op less per step) when every
         # member-global index is exact in float32 (< 2**24): member offset + tiling offset.
         if isinstance(coder, TileCoder) and coder.hash_size is None and population * coder.n_features < 2**24:
-            self.register_buffer("_fast_base", (self.member_base + coder.base[None, :]).float())
+            self.register_buffer("_fast_base", (self.member_base + coder.base[None, :]).float(), persistent=False)
         else:
             self._fast_base = None
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[override]
+        for name in ("member_base", "_fast_base"):  # saved by checkpoints written before they were derived
+            state_dict.pop(prefix + name, None)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @property
     def n_active(self) -> int:

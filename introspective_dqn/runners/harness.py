@@ -354,6 +354,7 @@ class RunContext:
         self.stopped_early = False
         self.last_log = 0
         self._parts: dict[str, tuple[Callable[[], Any], Callable[[Any], None]]] = {}
+        self._before_snapshot: list[Callable[[], None]] = []
         self._watch: dict[str, Any] = {}
         self._signals: GracefulExit | None = None
         self._checks = 0
@@ -441,8 +442,14 @@ class RunContext:
             self.last_log, self._elapsed_before = h["last_log"], h["elapsed"]
             self.abs_td.copy_(h["abs_td"])
 
+    def before_snapshot(self, fn: Callable[[], None]) -> None:
+        """Run ``fn()`` before every snapshot (a loop whose parts live elsewhere brings them up to date)."""
+        self._before_snapshot.append(fn)
+
     def snapshot(self, step: int, finished: bool = False, summary: dict | None = None) -> dict:
         """Every registered part plus the harness's own state, for :func:`save_checkpoint`."""
+        for fn in self._before_snapshot:
+            fn()
         return {
             "version": CHECKPOINT_VERSION, "finished": finished, "summary": summary, "config": asdict(self.cfg),
             "jobs": [{"config": asdict(j.cfg), "out_dir": j.out_dir, "demos_sha256": d}
@@ -498,9 +505,13 @@ class RunContext:
         """Parts whose statistics every log reports: ``queue=``, ``potential=``, ``similarity=``."""
         self._watch.update({k: v for k, v in parts.items() if v is not None})
 
-    def add_td(self, delta: torch.Tensor) -> None:
-        """Accumulate |δ| ``[P]`` for ``losses/td_error`` and the non-finite guard."""
-        self.abs_td += delta.abs()
+    def add_td(self, delta: torch.Tensor, rows: torch.Tensor | None = None) -> None:
+        """Accumulate |δ| ``[P]`` for ``losses/td_error`` and the non-finite guard (``rows``: δ is
+        only those members', ``[R]``)."""
+        if rows is None:
+            self.abs_td += delta.abs()
+        else:
+            self.abs_td.index_add_(0, rows, delta.abs().to(self.abs_td.dtype))
 
     def check_finite(self, values: torch.Tensor, step: int) -> None:
         """Stop the run, naming the member, the step and the last good checkpoint, if any value is

@@ -15,10 +15,12 @@ new episode's first Φ is taken under the updated queue.
 
 A member that has finished its ``train.episodes`` *retires*: its env is parked, never reset
 again (envs/retire.py: a Mario emulator stops emulating, so a study's emulator work is the sum
-of its members' episodes, not P × the slowest), its later steps are
-skipped (δ = 0, nothing recorded, no rows), and the run stops with its slowest member.  The
-tensor ops still span all P rows (they are latency-bound: a smaller P saves little).  A Mario
-resume restarts every emulator and parks the retired ones again at once (:class:`Retirement`).
+of its members' episodes, not P × the slowest), its later steps are skipped (δ = 0, nothing
+recorded, no rows), and the run stops with its slowest member.  When at most half of the batch's
+rows are still training, the batch is rebuilt for those members alone (runners/compaction.py,
+``train.compact``), so the tensor ops follow the members still training; the rows are the same
+as with every row kept.  A Mario resume restarts every emulator and parks the retired ones again
+at once (:class:`Retirement`).
 
 The whole run is under ``torch.inference_mode()`` (the tile path has no autograd): its eager ops
 skip autograd's version-counter bookkeeping, which made the unshaped loop 1.17× faster at P = 32
@@ -31,6 +33,7 @@ bit (the env is snapshotted), on Mario in-flight episodes restart.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -49,23 +52,31 @@ from introspective_dqn.factories import (
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.potential import phi_at
 from introspective_dqn.rng import Purpose
+from introspective_dqn.runners.compaction import LiveBatch, LiveEnv
 from introspective_dqn.runners.harness import EpisodeLog, EpisodeTally, Job, RunContext
 from introspective_dqn.shaping import shape_step
 
-__all__ = ["Retirement", "train_q_lambda"]
+__all__ = ["Retirement", "batch_parts", "resume", "shrink", "train_q_lambda"]
 
 
 class Retirement:
-    """The members past ``train.episodes`` (module docstring): ``mask [P]`` (numpy), and as tensors
-    ``tensor`` (their steps are skipped) and ``active`` (the others), both None while none has
-    retired.  Their envs are parked (:func:`~introspective_dqn.envs.retire.retire_members`), those
-    of a resumed run's retired members at once."""
+    """The members past ``train.episodes`` (module docstring): ``mask [P]`` (numpy, over the whole
+    population), and for the batch's rows (``live``, all members until the batch shrinks):
+    ``rows`` (numpy) and as tensors ``tensor`` (their steps are skipped) and ``active`` (the
+    others), both None while no row of the batch has retired.  Their envs are parked
+    (:func:`~introspective_dqn.envs.retire.retire_members`), those of a resumed run's retired
+    members at once."""
 
     def __init__(self, env, episodes: EpisodeLog, device: torch.device):
         self.env, self.episodes, self.device = env, episodes, device
         self.mask = np.zeros(episodes.P, dtype=bool)
+        self.live = np.arange(episodes.P)
         self.tensor = self.active = None
         self.update(np.arange(episodes.P))
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.mask[self.live]
 
     def update(self, finished: np.ndarray) -> bool:
         """Retire the ``finished`` members that have now ended their last episode; True if any did."""
@@ -78,9 +89,76 @@ class Retirement:
             return False
         self.mask |= newly
         retire_members(self.env, self.mask, newly)
-        self.tensor = torch.from_numpy(self.mask.copy()).to(self.device)
-        self.active = ~self.tensor
+        self.follow(self.live)
         return True
+
+    def follow(self, live: np.ndarray) -> None:
+        """The batch's rows are now the members ``live``."""
+        self.live = live
+        rows = self.rows
+        self.tensor = torch.from_numpy(rows.copy()).to(self.device) if rows.any() else None
+        self.active = None if self.tensor is None else ~self.tensor
+
+
+def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.device, seeds: list[int],
+                members: Members | None, hyper: tuple, rows: np.ndarray) -> dict:
+    """Fresh parts for the members ``rows`` of the population (runners/compaction.py): the learner
+    and its weight table, the tally and the shaping's potential, queue and recorder, with those
+    members' γ, λ, α, ε (``hyper``: each a float or ``[P]`` values) and configs."""
+    sub_cfg = replace(cfg, population=len(rows))
+    sub = None if members is None else Members([(members.cfgs[i], 1) for i in rows])
+    pick = torch.as_tensor(rows)
+    gamma, lam, alpha, epsilon = (v if isinstance(v, float) else v.index_select(0, pick) for v in hyper)
+    a = cfg.agent
+    agent = WatkinsQLambda(make_qfunction(sub_cfg, env, n_actions, dev), gamma, lam, alpha, epsilon,
+                           torch.tensor([seeds[i] for i in rows]), a.trace_threshold, a.max_trace_len, a.normalize_alpha)
+    potential, queue, recorder = make_shaping(sub_cfg, obs_dim, n_actions, gamma, dev, members=sub)
+    parts = {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder,
+             "potential": potential, "members": sub, "f_gamma": cfg.shaping.f_gamma(gamma)}
+    return parts
+
+
+def shrink(batch: LiveBatch, retired: Retirement, env, build, loop: tuple, rho_of) -> tuple:
+    """The batch rebuilt for its rows still training; returns the loop's new ``(agent, potential,
+    recorder, tally, members, f_gamma, env view, obs, idx, action, phi)``."""
+    keep = np.flatnonzero(~retired.rows)
+    extra = {}
+
+    def build_parts(rows):
+        parts = build(rows)
+        for k in ("potential", "members", "f_gamma"):
+            extra[k] = parts.pop(k)
+        return {k: v for k, v in parts.items() if v is not None}
+
+    p = batch.shrink(keep, build_parts)
+    retired.follow(batch.live)
+    pick = torch.as_tensor(keep)
+    obs, action, phi = (None if x is None else x.index_select(0, pick.to(x.device)) for x in loop)
+    rho_of(extra["potential"], extra["members"])
+    return (p["agent"], extra["potential"], p.get("recorder"), p["tally"], extra["members"], extra["f_gamma"],
+            LiveEnv(env, batch.live), obs, p["agent"].qfn.features(obs), action, phi)
+
+
+def resume(ctx: RunContext, env, agent, tally, recorder, potential, snapshot_env: bool, dev) -> tuple:
+    """Restore every part from the checkpoint; returns the loop's ``(obs, idx, action, phi)``.  On
+    CartPole the run continues bit for bit; on Mario every in-flight episode restarts."""
+    ctx.restore()
+    if snapshot_env:
+        env.set_state(ctx.saved("env"))
+        obs, action, phi = (ctx.saved("loop")[k] for k in ("obs", "action", "phi"))
+        idx = agent.observe(obs)[0]
+        note = ""
+    else:  # restart every in-flight episode
+        obs = torch.from_numpy(env.reset(seed=ctx.seeds)[0]).to(dev, torch.float32)
+        idx, _, action, _ = agent.observe(obs, purpose=Purpose.RESET_ACTION)
+        phi = phi_at(potential, obs, action) if potential is not None else None
+        tally.restart(agent.t)
+        if recorder is not None:
+            recorder.reset()
+        note = " (the env cannot be snapshotted: in-flight episodes restart from their start)"
+    print(f"resuming {ctx.out_dir} from its checkpoint at frame {agent.t} (env steps per member), "
+          f"episode {int(ctx.episodes.count.min())} of every member{note}")
+    return obs, idx, action, phi
 
 
 @torch.inference_mode()  # no autograd on this path: ops skip the version counters (module docstring)
@@ -94,10 +172,11 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     P, dev, a = cfg.population, torch.device(cfg.device), cfg.agent
     # several jobs in one population: each member's own γ, λ, α, ε, ρ, σ, time limit and demos
     members = Members([(j.cfg, j.cfg.population) for j in ctx.jobs]) if len(ctx.jobs) > 1 else None
-    gamma, lam, alpha, epsilon = (getattr(a, k) if members is None else members.value(lambda c, k=k: getattr(c.agent, k))
-                                  for k in ("gamma", "lam", "alpha", "epsilon"))
+    hyper = gamma, lam, alpha, epsilon = tuple(
+        getattr(a, k) if members is None else members.value(lambda c, k=k: getattr(c.agent, k))
+        for k in ("gamma", "lam", "alpha", "epsilon"))
     ctx.seed_everything()
-    env = make_env(cfg, ctx.seeds, members)
+    env = benv = make_env(cfg, ctx.seeds, members)  # benv: the batch's view of it (runners/compaction.py)
     obs_np, _ = env.reset(seed=ctx.seeds)
     n_actions = int(env.single_action_space.n)
     qfn = make_qfunction(cfg, env, n_actions, dev)
@@ -106,6 +185,13 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, gamma, dev, members=members)
     f_gamma = cfg.shaping.f_gamma(gamma)  # the γ of F (the agent's unless shaping.gamma is set)
     tally = EpisodeTally(P, dev)
+    build = partial(batch_parts, cfg, env, n_actions, obs_np.shape[1], dev, ctx.seeds, members, hyper)
+    batch = LiveBatch(P, {k: v for k, v in (("agent", agent), ("tally", tally), ("queue", queue),
+                                            ("recorder", recorder)) if v is not None})
+    ctx.before_snapshot(batch.sync)  # checkpoints stay full-size
+
+    def rho_of(pot, mem):
+        schedule_rho(cfg, pot, ctx.episodes.count[batch.live], dev, mem)
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
     obs = torch.from_numpy(obs_np).to(dev, torch.float32)
@@ -113,7 +199,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     phi = phi_at(potential, obs, action) if potential is not None else None
 
     def loop_state():
-        return {"obs": obs, "action": action, "phi": phi}
+        return {"obs": batch.full(obs), "action": batch.full(action), "phi": None if phi is None else batch.full(phi)}
 
     snapshot_env = isinstance(env, PopulationCartPole)  # the emulator cannot be snapshotted
     ctx.track_module("agent", agent)
@@ -122,38 +208,30 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     if queue is not None:
         ctx.track_module("queue", queue)
         ctx.track_module("recorder", recorder)
-    if potential is not None:
-        ctx.track("rho", lambda: potential.rho, lambda r: setattr(potential, "rho", r))
+    if potential is not None:  # the batch's ρ, its rows put into the full population's
+        home_potential = potential
+        ctx.track("rho", lambda: batch.full_rho(potential.rho, home_potential.rho),
+                  lambda r: setattr(home_potential, "rho", r))
     ctx.track("loop", loop_state, lambda s: None)
     ctx.watch(queue=queue)
     if ctx.resuming:
-        ctx.restore()
-        if snapshot_env:
-            env.set_state(ctx.saved("env"))
-            obs, action, phi = (ctx.saved("loop")[k] for k in ("obs", "action", "phi"))
-            idx = agent.observe(obs)[0]
-            note = ""
-        else:  # restart every in-flight episode
-            obs = torch.from_numpy(env.reset(seed=ctx.seeds)[0]).to(dev, torch.float32)
-            idx, _, action, _ = agent.observe(obs, purpose=Purpose.RESET_ACTION)
-            phi = phi_at(potential, obs, action) if potential is not None else None
-            tally.restart(agent.t)
-            if recorder is not None:
-                recorder.reset()
-            note = " (the env cannot be snapshotted: in-flight episodes restart from their start)"
-        print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), "
-              f"episode {int(ctx.episodes.count.min())} of every member{note}")
+        obs, idx, action, phi = resume(ctx, env, agent, tally, recorder, potential, snapshot_env, dev)
 
     retired = Retirement(env, ctx.episodes, dev)  # members past train.episodes (module docstring)
+    due = cfg.train.compact and batch.should_shrink(retired.mask)  # the batch shrinks at this step's end
 
     n_restarts = 0
     with ctx.running(*ctx.progress(agent.t), f"Q(λ) P={P}"):
         while True:
+            if due:  # at most half of the rows still train: rebuild the batch for them alone
+                (agent, potential, recorder, tally, members, f_gamma, benv, obs, idx, action,
+                 phi) = shrink(batch, retired, env, build, (obs, action, phi), rho_of)
+                due = False
             # ENV STEP: Alg. 1 lines 10-11
-            next_np, rew_np, term_np, trunc_np, info = env.step(action.cpu().numpy())
+            next_np, rew_np, term_np, trunc_np, info = benv.step(action.cpu().numpy())
             done_np = term_np | trunc_np
             if retired.tensor is not None:
-                done_np &= ~retired.mask
+                done_np &= ~retired.rows
             restart_np = info.get("_emulator_restart") if info else None  # envs/faults.py
             next_obs = torch.from_numpy(next_np).to(dev, torch.float32)
             reward = torch.from_numpy(rew_np).to(dev, torch.float32)
@@ -179,33 +257,35 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 skip = retired.tensor if skip is None else skip | retired.tensor
             delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping, skip=skip)
             tally.add(reward, shaping)
-            ctx.add_td(delta)
+            ctx.add_td(delta, batch.rows)
             t = agent.t
 
             if any_done:
                 done = torch.from_numpy(done_np).to(dev)
-                finished = np.flatnonzero(done_np)
+                finished = np.flatnonzero(done_np)  # rows of the batch; batch.live[finished]: the members
                 lens = t - tally.start[finished]
-                rec = ctx.episodes.end(finished, lens, tally.ret.cpu().numpy()[finished],
+                rec = ctx.episodes.end(batch.live[finished], lens, tally.ret.cpu().numpy()[finished],
                                        tally.shaped.cpu().numpy()[finished], t, step=t,
-                                       interrupted=None if restart is None else restart_np,
+                                       interrupted=None if restart is None else batch.full(restart_np),
                                        before_write=partial(ctx.check_finite, ctx.abs_td, t))
                 if potential is not None and rec.size:
-                    ctx.scalar_mean("shaping/mean_abs_F", rec, tally.abs_f.cpu().numpy()[rec] / (t - tally.start[rec]), t)
+                    r = np.searchsorted(batch.live, rec)
+                    ctx.scalar_mean("shaping/mean_abs_F", rec, tally.abs_f.cpu().numpy()[r] / (t - tally.start[r]), t)
                 rows = torch.from_numpy(finished).to(dev)
                 if recorder is not None:
                     if restart is not None:  # a half episode never enters the queue
                         recorder.reset(members=restart)
                     recorder.end_rows(rows)  # ALGO LOGIC: Alg. 1 lines 18-22, eq. 3 and FILTER
-                schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
+                rho_of(potential, members)
                 tally.clear(done, finished, t)
-                if retired.update(finished):  # those who just ended their last episode start none
-                    done_np = done_np & ~retired.mask
+                if retired.update(batch.live[finished]):  # those who just ended their last episode start none
+                    done_np = done_np & ~retired.rows
                     done = torch.from_numpy(done_np).to(dev)
                     rows = torch.from_numpy(np.flatnonzero(done_np)).to(dev)
+                    due = cfg.train.compact and batch.should_shrink(retired.mask)
             if any_done and done_np.any():
                 # reset the finished members and choose their first action (Alg. 1 lines 6-7)
-                reset_np, _ = env.reset(options={"reset_mask": done_np})
+                reset_np, _ = benv.reset(options={"reset_mask": done_np})
                 next_obs = torch.where(done[:, None], torch.from_numpy(reset_np).to(dev, torch.float32), next_obs)
                 idx0, _, a0, _ = agent.observe(next_obs, purpose=Purpose.RESET_ACTION)
                 idx_next = torch.where(done[:, None], idx0, idx_next)
@@ -220,6 +300,8 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 phi = phi_next
             ctx.advance()
             if ctx.log_due(t):
+                if "queue" in batch.home:
+                    batch.sync("queue")  # the full-P queue whose statistics the log reports
                 ctx.log(t, {"charts/epsilon": [j.cfg.agent.epsilon for j in ctx.jobs]})
             if ctx.should_stop(t):
                 break

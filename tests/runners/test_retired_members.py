@@ -64,7 +64,8 @@ def test_a_retired_member_records_nothing_and_its_weights_stay(tmp_path, cfg_fac
 
     monkeypatch.setattr(IntrospectionRecorder, "record", spying_record)
     monkeypatch.setattr(WatkinsQLambda, "update", spying_update)
-    run_training(cfg_factory(*BASE, "shaping=introspective"), str(tmp_path))
+    # the rows that stay in the batch (train.compact=false): a shrunk batch has no such rows at all
+    run_training(cfg_factory(*BASE, "shaping=introspective", "train.compact=false"), str(tmp_path))
     ends = last_episode_end(tmp_path)
     first = min(ends, key=ends.get)
     assert ends[first] < max(ends.values())
