@@ -580,6 +580,8 @@ class RunContext:
         (marked finished unless a signal stopped the run) and the closed outputs."""
         try:
             self.check_finite(self.abs_td, step)  # never checkpoint or summarise a diverged run
+            for fn in self._before_snapshot:  # the parts the final statistics read, up to date
+                fn()
             elapsed = self.elapsed()
             summaries = []
             for job, monitor, sl in zip(self.jobs, self.monitors, self.members, strict=True):

@@ -23,8 +23,8 @@ as with every row kept.  A Mario resume restarts every emulator and parks the re
 at once (:class:`Retirement`).
 
 The whole run is under ``torch.inference_mode()`` (the tile path has no autograd): its eager ops
-skip autograd's version-counter bookkeeping, which made the unshaped loop 1.17× faster at P = 32
-and 1.09–1.19× at P = 256 (interleaved A/B, docs/experiments.md, "Speed").
+skip autograd's version-counter bookkeeping, which made the loop 1.09–1.17× faster at P = 32
+(interleaved A/B, docs/experiments.md, "Speed").
 
 Seeding, outputs, signals and checkpoints are the harness's
 (:class:`~introspective_dqn.runners.harness.RunContext`); on CartPole a resume continues bit for
@@ -113,9 +113,8 @@ def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.devic
     agent = WatkinsQLambda(make_qfunction(sub_cfg, env, n_actions, dev), gamma, lam, alpha, epsilon,
                            torch.tensor([seeds[i] for i in rows]), a.trace_threshold, a.max_trace_len, a.normalize_alpha)
     potential, queue, recorder = make_shaping(sub_cfg, obs_dim, n_actions, gamma, dev, members=sub)
-    parts = {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder,
-             "potential": potential, "members": sub, "f_gamma": cfg.shaping.f_gamma(gamma)}
-    return parts
+    return {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder,
+            "potential": potential, "members": sub, "f_gamma": cfg.shaping.f_gamma(gamma)}
 
 
 def shrink(batch: LiveBatch, retired: Retirement, env, build, loop: tuple, rho_of) -> tuple:
