@@ -75,7 +75,6 @@ class LiveEnv:
 
     def __init__(self, env, live: np.ndarray):
         self.env, self.live = env, live
-        self.single_action_space = env.single_action_space
         self._action = np.zeros(env.num_envs, dtype=np.int64)
 
     def step(self, action: np.ndarray):
@@ -145,13 +144,13 @@ class LiveBatch:
             home.load_state_dict(put_rows(home.state_dict(), self.state_of(name, part, back=True), self.live, self.P))
 
     def state_of(self, name: str, part, back: bool = False) -> dict:
-        """``part``'s state, with the learner's member-global trace indices moved between the
-        batch's rows and the full population's (``back``: to the full population's)."""
+        """``part``'s state; with ``back``, a part holding member-global indices (it has
+        ``moved_members``: the learner's traces) has them moved from the batch's rows to the full
+        population's."""
         state = part.state_dict()
-        if name == "agent":
-            rows = torch.as_tensor(self.live)
+        if back and hasattr(part, "moved_members"):
             pos = torch.arange(len(self.live))
-            state = part.moved_members(state, pos, rows, self.home["agent"].K) if back else state
+            state = part.moved_members(state, pos, torch.as_tensor(self.live), self.home[name].K)
         return state
 
     def shrink(self, keep: np.ndarray, build) -> dict:
@@ -165,7 +164,7 @@ class LiveBatch:
             old = self.parts[name]
             src = old.state_dict()
             state = take_rows(src, part.state_dict(), keep, len(self.live))
-            if name == "agent":
+            if hasattr(part, "moved_members"):  # member-global indices: to the new rows
                 state = part.moved_members(state, torch.as_tensor(keep), torch.arange(len(keep)), part.K)
             part.load_state_dict(state)
         self.parts, self.live = fresh, members
