@@ -511,7 +511,7 @@ class RunContext:
         if rows is None:
             self.abs_td += delta.abs()
         else:
-            self.abs_td.index_add_(0, rows, delta.abs().to(self.abs_td.dtype))
+            self.abs_td.index_add_(0, rows.to(self.abs_td.device), delta.abs().to(self.abs_td.dtype))
 
     def check_finite(self, values: torch.Tensor, step: int) -> None:
         """Stop the run, naming the member, the step and the last good checkpoint, if any value is
