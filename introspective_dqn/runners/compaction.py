@@ -153,20 +153,15 @@ class LiveBatch:
             state = part.moved_members(state, pos, torch.as_tensor(self.live), self.home[name].K)
         return state
 
-    def shrink(self, keep: np.ndarray, build) -> dict:
-        """Rebuild the batch for its rows ``keep`` (positions in the batch, ascending):
-        ``build(members)`` gives fresh parts (name -> part) for the full-P ``members``; each is
-        loaded with those members' rows of the current parts, which it returns."""
+    def shrink(self, keep: np.ndarray, fresh: dict) -> None:
+        """Make the batch its rows ``keep`` (positions in the batch, ascending): ``fresh`` (name ->
+        part, built for the members ``live[keep]``) is loaded with those members' rows of the
+        current parts and becomes the batch's."""
         self.sync()  # the members that leave now: their last state into the full-P parts
-        members = self.live[keep]
-        fresh = build(members)
         for name, part in fresh.items():
-            old = self.parts[name]
-            src = old.state_dict()
-            state = take_rows(src, part.state_dict(), keep, len(self.live))
+            state = take_rows(self.parts[name].state_dict(), part.state_dict(), keep, len(self.live))
             if hasattr(part, "moved_members"):  # member-global indices: to the new rows
                 state = part.moved_members(state, torch.as_tensor(keep), torch.arange(len(keep)), part.K)
             part.load_state_dict(state)
-        self.parts, self.live = fresh, members
-        self._rows = torch.as_tensor(members)
-        return fresh
+        self.parts, self.live = fresh, self.live[keep]
+        self._rows = torch.as_tensor(self.live)

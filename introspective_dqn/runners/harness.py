@@ -446,9 +446,10 @@ class RunContext:
         """Run ``fn()`` before every snapshot (a loop whose parts live elsewhere brings them up to date)."""
         self._before_snapshot.append(fn)
 
-    def snapshot(self, step: int, finished: bool = False, summary: dict | None = None) -> dict:
-        """Every registered part plus the harness's own state, for :func:`save_checkpoint`."""
-        for fn in self._before_snapshot:
+    def snapshot(self, step: int, finished: bool = False, summary: dict | None = None, synced: bool = False) -> dict:
+        """Every registered part plus the harness's own state, for :func:`save_checkpoint`
+        (``synced``: the :meth:`before_snapshot` hooks have just run)."""
+        for fn in () if synced else self._before_snapshot:
             fn()
         return {
             "version": CHECKPOINT_VERSION, "finished": finished, "summary": summary, "config": asdict(self.cfg),
@@ -593,7 +594,7 @@ class RunContext:
                 summaries.append(s)
             summary = summaries[0] if len(self.jobs) == 1 else summaries
             path = save_checkpoint(self.out_dir, self.snapshot(step, finished=not self.stopped_early,
-                                                               summary=summary))
+                                                               summary=summary, synced=True))
             if self.stopped_early:
                 print(f"checkpoint written to {path}; run the same command to resume")
         finally:

@@ -101,10 +101,11 @@ class Retirement:
 
 
 def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.device, seeds: list[int],
-                members: Members | None, hyper: tuple, rows: np.ndarray) -> dict:
-    """Fresh parts for the members ``rows`` of the population (runners/compaction.py): the learner
-    and its weight table, the tally and the shaping's potential, queue and recorder, with those
-    members' γ, λ, α, ε (``hyper``: each a float or ``[P]`` values) and configs."""
+                members: Members | None, hyper: tuple, rows: np.ndarray) -> tuple:
+    """Fresh parts for the members ``rows`` of the population (runners/compaction.py), with those
+    members' γ, λ, α, ε (``hyper``: each a float or ``[P]`` values) and configs: ``(parts, potential,
+    members, f_gamma)``, ``parts`` the per-member state (learner and weight table, tally, queue,
+    recorder) by name, then the potential, the members' view and the γ of F."""
     sub_cfg = replace(cfg, population=len(rows))
     sub = None if members is None else Members([(members.cfgs[i], 1) for i in rows])
     pick = torch.as_tensor(rows)
@@ -113,29 +114,23 @@ def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.devic
     agent = WatkinsQLambda(make_qfunction(sub_cfg, env, n_actions, dev), gamma, lam, alpha, epsilon,
                            torch.tensor([seeds[i] for i in rows]), a.trace_threshold, a.max_trace_len, a.normalize_alpha)
     potential, queue, recorder = make_shaping(sub_cfg, obs_dim, n_actions, gamma, dev, members=sub)
-    return {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder,
-            "potential": potential, "members": sub, "f_gamma": cfg.shaping.f_gamma(gamma)}
+    parts = {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder}
+    return {k: v for k, v in parts.items() if v is not None}, potential, sub, cfg.shaping.f_gamma(gamma)
 
 
 def shrink(batch: LiveBatch, retired: Retirement, env, build, loop: tuple, rho_of) -> tuple:
     """The batch rebuilt for its rows still training; returns the loop's new ``(agent, potential,
     recorder, tally, members, f_gamma, env view, obs, idx, action, phi)``."""
     keep = np.flatnonzero(~retired.rows)
-    extra = {}
-
-    def build_parts(rows):
-        parts = build(rows)
-        for k in ("potential", "members", "f_gamma"):
-            extra[k] = parts.pop(k)
-        return {k: v for k, v in parts.items() if v is not None}
-
-    p = batch.shrink(keep, build_parts)
+    parts, potential, members, f_gamma = build(batch.live[keep])
+    batch.shrink(keep, parts)
     retired.follow(batch.live)
     pick = torch.as_tensor(keep)
     obs, action, phi = (None if x is None else x.index_select(0, pick.to(x.device)) for x in loop)
-    rho_of(extra["potential"], extra["members"])
-    return (p["agent"], extra["potential"], p.get("recorder"), p["tally"], extra["members"], extra["f_gamma"],
-            LiveEnv(env, batch.live), obs, p["agent"].qfn.features(obs), action, phi)
+    rho_of(potential, members)
+    agent = parts["agent"]
+    return (agent, potential, parts.get("recorder"), parts["tally"], members, f_gamma,
+            LiveEnv(env, batch.live), obs, agent.qfn.features(obs), action, phi)
 
 
 def resume(ctx: RunContext, env, agent, tally, recorder, potential, snapshot_env: bool, dev) -> tuple:
