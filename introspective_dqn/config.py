@@ -128,8 +128,12 @@ class QLambdaConfig:
     #: the tile loop's implementation: numba (the compiled step, introspective_dqn/kernels) |
     #: torch (the reference, and the CUDA path) | auto (numba where its kernels cover the config)
     backend: str = "auto"
+    #: self-imitation (Oh et al. 2018) from the introspective queue: each step, one stored (s, a, R) per
+    #: member moves Q(s, a) toward R by alpha * sil_weight * max(R - Q(s, a), 0); 0 is off
+    sil_weight: float = 0.0
 
     def __post_init__(self):
+        _check(self.sil_weight >= 0.0, f"agent.sil_weight must be >= 0, got {self.sil_weight}")
         _check(self.backend in ("auto", "numba", "torch"), f"agent.backend must be auto|numba|torch, got {self.backend}")
         _check(0.0 <= self.gamma <= 1.0, f"agent.gamma must be in [0, 1], got {self.gamma}")
         _check(0.0 <= self.lam <= 1.0, f"agent.lam must be in [0, 1], got {self.lam}")
@@ -170,8 +174,12 @@ class DQNConfig:
     #: torchrl: one member on DQNLoss/EGreedyModule/ReplayBuffer (runners/dqn.py); stacked: P members
     #: in one process (learners/dqn_population.py); auto: torchrl at population=1, else stacked
     learner: str = "auto"
+    #: self-imitation (Oh et al. 2018) from the introspective queue: each gradient step adds
+    #: sil_weight * mean ½·max(R − Q(s, a), 0)² over batch_size stored (s, a, R); 0 is off
+    sil_weight: float = 0.0
 
     def __post_init__(self):
+        _check(self.sil_weight >= 0.0, f"agent.sil_weight must be >= 0, got {self.sil_weight}")
         _check(0.0 <= self.gamma <= 1.0, f"agent.gamma must be in [0, 1], got {self.gamma}")
         _check(self.learner in ("auto", "torchrl", "stacked"),
                f"agent.learner must be auto, torchrl or stacked, got {self.learner}")
@@ -267,8 +275,15 @@ class ShapingConfig:
     #: introspective Φ's scale: none (eq. 4) | q_range (eq. 4 divided by the member's queue q
     #: range, max q − min q over its entries, so Φ stays within about ρ whatever the returns' scale)
     normalize: str = "none"
+    #: introspective Φ's zero for q: none (eq. 4 as printed, Φ = ρ·max g·q) | queue_min (q minus the
+    #: member's lowest queued q) | env_min (q minus the worst return the env allows). With q < 0
+    #: (−1 a step) eq. 4's max goes to far entries, where g·q ≈ 0; a floor keeps the best states
+    #: attractive (docs/deviations.md, "Negative returns")
+    q_floor: str = "none"
 
     def __post_init__(self):
+        _check(self.q_floor in ("none", "queue_min", "env_min"),
+               f"shaping.q_floor must be none|queue_min|env_min, got {self.q_floor}")
         _check(self.gamma is None or 0.0 <= self.gamma <= 1.0, f"shaping.gamma must be in [0, 1] or null, got {self.gamma}")
         _check(self.normalize in ("none", "q_range"), f"shaping.normalize must be none|q_range, got {self.normalize}")
         _check(self.normalize == "none" or self.name != "rlfd",

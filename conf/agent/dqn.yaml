@@ -23,6 +23,7 @@ agent:
   slice_len: 8
   total_frames: 50000     # run length when train.frames is null (DQN ignores train.episodes)
   max_grad_norm: 10.0
+  sil_weight: 0.0        # self-imitation loss from the queue (Oh et al. 2018), weight of 1/2 max(R - Q, 0)^2; 0 = off
   learner: auto           # torchrl (DQNLoss, one member) | stacked (P members in one process) | auto
 env:
   max_steps: 500          # CartPole-v1's own time limit (CleanRL)

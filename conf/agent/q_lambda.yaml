@@ -10,3 +10,4 @@ normalize_alpha: true
 epsilon: 0.05
 trace_threshold: 1.0e-4
 max_trace_len: 64
+sil_weight: 0.0      # self-imitation from the queue (Oh et al. 2018): alpha * sil_weight * max(R - Q, 0); 0 = off

@@ -7,3 +7,4 @@ name: introspective
 rho: 0.2            # paper CartPole
 capacity: 1000      # qs: the paper gives none; see docs/deviations.md
 mode: max_product   # eq. 4 as printed; `nearest` is the sec. 3.2 text reading
+q_floor: none       # none (eq. 4) | queue_min | env_min: q measured from a floor (negative returns)
