@@ -7,6 +7,8 @@ defaults:
   - qfunction: tile
   - shaping: none
   - similarity: raw
+  - optional env_agent: ${env}_${agent}                 # e.g. CartPole-v1's 500-step cap under agent=dqn
+  - optional env_qfunction@qfunction: ${env}_${qfunction}  # an env's own tile layout (conf/env_qfunction/)
   - _self_
 
 seed: 0

@@ -266,7 +266,7 @@ _LEARNERS = {"q_lambda": "Q(λ)", "dqn": "DQN"}
 _SHAPING = {"introspective": "introspective", "rlfd": "RLfD"}
 _VALUE_NAMES = {
     "agent": _LEARNERS,
-    "env": {"cartpole": "CartPole", "mario": "Mario"},
+    "env": {"cartpole": "CartPole", "mario": "Mario", "mountaincar": "MountainCar", "acrobot": "Acrobot"},
     "qfunction": {"tile": "tile coding", "mlp": "MLP"},
     "similarity": {"raw": "raw-state similarity", "tile": "tile similarity", "embedding": "embedding similarity"},
     "shaping.mode": {"max_product": "max-product Φ", "nearest": "nearest-entry Φ"},
@@ -276,7 +276,7 @@ _VALUE_NAMES = {
 _KEY_SYMBOLS = {
     "agent.lam": "λ", "agent.gamma": "γ", "agent.alpha": "α", "agent.epsilon": "ε",
     "shaping.rho": "ρ", "shaping.rho_end": "ρ_end", "shaping.capacity": "queue capacity",
-    "similarity.sigma": "σ",
+    "similarity.sigma": "σ", "env.reward_delay": "reward delay",
 }
 _NULL = ("", "null", "none", "~")
 

@@ -56,13 +56,58 @@ class CartPoleConfig:
     #: default per-dimension σ of the raw-state Gaussian (eq. 1): one tile width,
     #: (tile_high − tile_low) / 10
     sigma: list[float] = field(default_factory=lambda: [0.48, 0.6, 0.0419, 0.7])
+    #: pay each member's summed reward every K steps of its episode and at its end (0: off;
+    #: introspective_dqn/envs/delay.py)
+    reward_delay: int = 0
 
     def __post_init__(self):
-        _check(self.max_steps >= 1, f"env.max_steps must be >= 1, got {self.max_steps}")
-        _check(len(self.sigma) == 4 and all(s > 0 for s in self.sigma), f"env.sigma needs 4 values > 0, got {self.sigma}")
-        _check(len(self.tile_low) == 4 and len(self.tile_high) == 4, "env.tile_low/tile_high need 4 values")
-        _check(all(h > lo for lo, h in zip(self.tile_low, self.tile_high, strict=True)),
-               "env.tile_high must exceed env.tile_low in every dimension")
+        _check_box(self, 4)
+
+
+def _check_box(e, d: int) -> None:
+    """The range checks of a tile-coded env config (``d``: observation dimensions)."""
+    _check(e.max_steps >= 1, f"env.max_steps must be >= 1, got {e.max_steps}")
+    _check(len(e.sigma) == d and all(s > 0 for s in e.sigma), f"env.sigma needs {d} values > 0, got {e.sigma}")
+    _check(len(e.tile_low) == d and len(e.tile_high) == d, f"env.tile_low/tile_high need {d} values")
+    _check(all(h > lo for lo, h in zip(e.tile_low, e.tile_high, strict=True)),
+           "env.tile_high must exceed env.tile_low in every dimension")
+    _check(e.reward_delay >= 0, f"env.reward_delay must be >= 0, got {e.reward_delay}")
+
+
+@dataclass
+class MountainCarConfig:
+    """MountainCar-v0 (introspective_dqn/envs/classic.py): −1 a step until the goal."""
+
+    name: str = "mountaincar"
+    #: time limit (truncation); gymnasium's MountainCar-v0 cap
+    max_steps: int = 200
+    #: observation box of the tile coder (position, velocity): the observation space
+    tile_low: list[float] = field(default_factory=lambda: [-1.2, -0.07])
+    tile_high: list[float] = field(default_factory=lambda: [0.6, 0.07])
+    #: σ of the raw-state Gaussian (eq. 1): a tenth of each range
+    sigma: list[float] = field(default_factory=lambda: [0.18, 0.014])
+    reward_delay: int = 0
+
+    def __post_init__(self):
+        _check_box(self, 2)
+
+
+@dataclass
+class AcrobotConfig:
+    """Acrobot-v1 (introspective_dqn/envs/classic.py): −1 a step, 0 on the terminal step."""
+
+    name: str = "acrobot"
+    #: time limit (truncation); gymnasium's Acrobot-v1 cap
+    max_steps: int = 500
+    #: observation box (cos θ1, sin θ1, cos θ2, sin θ2, θ̇1, θ̇2): the observation space
+    tile_low: list[float] = field(default_factory=lambda: [-1.0, -1.0, -1.0, -1.0, -12.566370614359172, -28.274333882308138])
+    tile_high: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 1.0, 12.566370614359172, 28.274333882308138])
+    #: σ of the raw-state Gaussian (eq. 1): a tenth of each range
+    sigma: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.2, 0.2, 2.5132741228718345, 5.654866776461628])
+    reward_delay: int = 0
+
+    def __post_init__(self):
+        _check_box(self, 6)
 
 
 @dataclass
@@ -101,8 +146,11 @@ class MarioConfig:
     reward: MarioRewardConfig = field(default_factory=MarioRewardConfig)
     #: σ of the raw-state Gaussian (paper §4.2: σ = 0.5 for RLfD), one value for all 27 features
     sigma: list[float] = field(default_factory=lambda: [0.5])
+    #: pay each member's summed reward every K steps of its episode and at its end (0: off)
+    reward_delay: int = 0
 
     def __post_init__(self):
+        _check(self.reward_delay >= 0, f"env.reward_delay must be >= 0, got {self.reward_delay}")
         _check(1 <= self.world <= 8, f"env.world must be in 1..8, got {self.world}")
         _check(1 <= self.stage <= 4, f"env.stage must be in 1..4, got {self.stage}")
         _check(self.frame_skip >= 1, f"env.frame_skip must be >= 1, got {self.frame_skip}")
@@ -399,7 +447,8 @@ class Config:
 
 
 SCHEMAS = {
-    "env": {"cartpole": CartPoleConfig, "mario": MarioConfig},
+    "env": {"cartpole": CartPoleConfig, "mario": MarioConfig, "mountaincar": MountainCarConfig,
+            "acrobot": AcrobotConfig},
     "agent": {"q_lambda": QLambdaConfig, "dqn": DQNConfig},
     "qfunction": {"tile": TileConfig, "mlp": MLPConfig},
     "shaping": {"shaping": ShapingConfig},

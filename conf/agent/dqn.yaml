@@ -1,6 +1,7 @@
 # @package _global_
 # DQN from TorchRL parts (Collector, ReplayBuffer+LazyTensorStorage, DQNLoss, HardUpdate,
-# EGreedyModule); CleanRL's CartPole defaults. Also sets the CartPole-v1 500-step cap.
+# EGreedyModule); CleanRL's CartPole defaults. On env=cartpole the CartPole-v1 500-step cap comes
+# with it (conf/env_agent/cartpole_dqn.yaml).
 defaults:
   - /agent/dqn_schema@agent
   - _self_
@@ -25,5 +26,3 @@ agent:
   max_grad_norm: 10.0
   sil_weight: 0.0        # self-imitation loss from the queue (Oh et al. 2018), weight of 1/2 max(R - Q, 0)^2; 0 = off
   learner: auto           # torchrl (DQNLoss, one member) | stacked (P members in one process) | auto
-env:
-  max_steps: 500          # CartPole-v1's own time limit (CleanRL)

@@ -10,3 +10,5 @@ tile_low: [-2.4, -3.0, -0.2095, -3.5]
 tile_high: [2.4, 3.0, 0.2095, 3.5]
 # Default per-dimension std of the raw-state Gaussian similarity (eq. 1): one tile width.
 sigma: [0.48, 0.6, 0.0419, 0.7]
+# Pay the summed reward every K steps of an episode and at its end (0: off; envs/delay.py).
+reward_delay: 0

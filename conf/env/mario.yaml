@@ -10,6 +10,8 @@ frame_skip: 4
 max_steps: 2000
 vector_mode: sync
 sigma: [0.5]
+# Pay the summed reward every K steps of an episode and at its end (0: off; envs/delay.py).
+reward_delay: 0
 # Points per event (Mario AI SystemOfValues); override e.g. env.reward.death=-200
 reward:
   distance: 1.0

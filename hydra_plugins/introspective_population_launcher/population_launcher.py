@@ -8,7 +8,7 @@ population (:class:`introspective_dqn.runners.harness.RunContext` with ``jobs=``
 * **What batches.** Jobs of the tile Q(λ) loop whose configs are equal but for the
   :data:`BATCHED_KEYS`: ``seed`` and ``population`` (their members join the batch, job j's member k
   seeded ``seed_j + k``), γ, λ, α, ε, ρ with its schedule keys, σ of the raw-state similarity,
-  ``env.max_steps`` (CartPole) and whether demos seed the queue (one demos file per population);
+  ``env.max_steps`` (CartPole, MountainCar, Acrobot) and whether demos seed the queue (one demos file per population);
   each member keeps its job's values (:class:`introspective_dqn.factories.Members`).  Keys that
   change tensor shapes or the algorithm (capacity, tilings, bins, hash size, the env, the
   similarity kind, ``shaping=none|introspective|rlfd``) split the populations.  DQN jobs that
@@ -89,8 +89,8 @@ def group_key(cfg) -> str | None:
             (d[node] if node else d).pop(leaf)
         return repr(sorted(d.items()))
     keep = set()
-    if cfg.env.name != "cartpole":
-        keep.add("env.max_steps")  # the emulators take one time limit
+    if cfg.env.name == "mario":
+        keep.add("env.max_steps")  # the emulators take one time limit (the numpy envs one per member)
     if cfg.shaping.name != "introspective":
         keep.add("demos")  # RLfD needs demos in every member, no shaping none
     for key in set(BATCHED_KEYS) - keep:

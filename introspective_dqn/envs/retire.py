@@ -8,8 +8,9 @@ live one.  :class:`Retirable` wraps one member's env: once its ``retired`` attri
 the vector env's public ``set_attr``), ``reset`` and ``step`` return its last observation, reward
 0 and no end flags, without touching the emulator.  :func:`retire_members` parks members of any
 population env: the vector envs of Retirable members by ``set_attr`` and a masked reset (which
-clears gymnasium's "must reset" flag of a finished sub-env); :class:`PopulationCartPole` needs
-nothing (one numpy step moves every member at once; a retired cart just keeps integrating).
+clears gymnasium's "must reset" flag of a finished sub-env); :class:`PopulationCartPole` and the
+classic-control envs of :mod:`introspective_dqn.envs.classic` need nothing, also behind the reward
+delay (one numpy step moves every member at once; a retired cart just keeps integrating).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs.classic import PopulationClassicEnv
 
 __all__ = ["Retirable", "retire_members"]
 
@@ -50,7 +52,7 @@ def retire_members(env, retired: np.ndarray, newly: np.ndarray) -> None:
 
     A vector env whose members are not :class:`Retirable` gets a plain attribute and a reset: its
     retired members go on being stepped (correct, only not cheaper)."""
-    if isinstance(env, PopulationCartPole) or not np.any(newly):
+    if isinstance(env.unwrapped, (PopulationCartPole, PopulationClassicEnv)) or not np.any(newly):
         return
     env.set_attr("retired", [bool(r) for r in retired])
     env.reset(options={"reset_mask": np.asarray(newly, dtype=bool)})

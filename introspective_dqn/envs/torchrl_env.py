@@ -1,4 +1,4 @@
-"""TorchRL views of CartPole: for the neural learners, and for a user's own pipeline.
+"""TorchRL views of CartPole, MountainCar and Acrobot: for the neural learners, and for a user's own pipeline.
 
 ``GymWrapper`` over ``gymnasium.make_vec(..., vectorization_mode="sync")`` with
 ``AutoresetMode.DISABLED``: a finished sub-env stays put until TorchRL resets it
@@ -9,7 +9,9 @@ docs/deviations.md).  The time limit is a truncation (bootstrapped).
 
 :func:`make_population_torchrl_env` is the same view of
 :class:`~introspective_dqn.envs.cartpole.PopulationCartPole` (the tile Q(λ) loop's env,
-one independently seeded CartPole per member) as a batched TorchRL env.
+one independently seeded CartPole per member), or of the MountainCar / Acrobot population envs
+(:mod:`introspective_dqn.envs.classic`), as a batched TorchRL env; ``reward_delay`` puts
+:class:`~introspective_dqn.envs.delay.RewardDelay` under the wrapper (a vector env like any other).
 """
 
 from __future__ import annotations
@@ -20,10 +22,10 @@ from torchrl.envs import GymWrapper
 
 from introspective_dqn.config import ConfigError
 from introspective_dqn.envs import ENV_IDS
-from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs.classic import make_population_env
 
 #: the envs the TorchRL learners run on
-TORCHRL_ENVS = ("cartpole",)
+TORCHRL_ENVS = ("cartpole", "mountaincar", "acrobot")
 
 __all__ = ["make_gym_vec", "wrap_vec", "make_torchrl_env", "make_population_torchrl_env", "TORCHRL_ENVS"]
 
@@ -51,6 +53,7 @@ def make_torchrl_env(name: str = "cartpole", num_envs: int = 1, max_steps: int =
 
 
 def make_population_torchrl_env(num_envs: int, max_steps: int = 1000, seed: int | None = None,
-                                device: str = "cpu") -> GymWrapper:
-    """:class:`PopulationCartPole` (member k seeded ``seed + k``) as a batch-``[num_envs]`` TorchRL env."""
-    return wrap_vec(PopulationCartPole(num_envs=num_envs, max_episode_steps=max_steps), seed=seed, device=device)
+                                device: str = "cpu", name: str = "cartpole", reward_delay: int = 0) -> GymWrapper:
+    """The population env of ``env=name`` (:class:`~introspective_dqn.envs.cartpole.PopulationCartPole` by
+    default; member k seeded ``seed + k``), behind ``reward_delay``, as a batch-``[num_envs]`` TorchRL env."""
+    return wrap_vec(make_population_env(name, num_envs, max_steps, reward_delay), seed=seed, device=device)

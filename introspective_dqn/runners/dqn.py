@@ -46,6 +46,7 @@ from torchrl.modules import QValueModule
 
 from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state, shaping_state
 from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import make_q_network, make_shaping, schedule_rho
 from introspective_dqn.learners.dqn import DQNLearner
@@ -76,7 +77,7 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
 
     ctx.seed_everything()
     vec = make_gym_vec(cfg.env.name, num_envs=1, max_steps=cfg.env.max_steps)
-    base_env = wrap_vec(vec, seed=cfg.seed, device=cfg.device)
+    base_env = wrap_vec(with_reward_delay(vec, cfg.env.reward_delay), seed=cfg.seed, device=cfg.device)
     obs_dim = int(base_env.observation_spec["observation"].shape[-1])
     n_actions = int(base_env.action_spec.space.n)
 

@@ -24,6 +24,7 @@ import torch
 
 from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state, shaping_state
 from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import make_shaping, schedule_rho
 from introspective_dqn.learners.q_lambda_neural import NeuralWatkinsQLambda, TrunkSnapshot
@@ -46,7 +47,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
 
     ctx.seed_everything()  # then member k's network is initialised from seed + k
     vec = make_gym_vec(cfg.env.name, num_envs=P, max_steps=cfg.env.max_steps)
-    env = wrap_vec(vec, seed=cfg.seed)
+    env = wrap_vec(with_reward_delay(vec, cfg.env.reward_delay), seed=cfg.seed)
     obs_dim = int(env.observation_spec["observation"].shape[-1])
     n_actions = int(env.action_spec_unbatched.space.n)
     models = []
