@@ -8,12 +8,28 @@ experience queue (eq. 4):
 ``mode="max_product"`` is eq. 4 exactly as printed: the max runs over the
 *product* ``g * q``.  With negative q values this is still taken literally (the
 max of the products, so a far-away negative entry, whose product is close to 0,
-beats a nearby one); this is documented, not "fixed".
+beats a nearby one); this is documented, and ``q_floor`` (below) moves q's zero instead.
 ``mode="nearest"`` is the reading of the §3.2 text ("look in the priority queue
 for the recorded state-action pair that is most similar to the current, using
 Equation 1. Then ..."): take the matching entry with the largest ``g`` and use
 ``rho * g * q`` of that entry (ties in ``g`` go to the first entry in storage
 order).
+
+Where q is zero (``q_floor``).  Eq. 4 as printed (``q_floor="none"``) measures q from 0; with
+every return negative (−1 a step) the max then goes to far entries, where g·q ≈ 0, and the best
+states *repel* (docs/deviations.md, "Negative returns: where Φ's zero is").  With a floor f
+(a ``[P]`` value per member) both modes use ``q_i − f`` in place of ``q_i``:
+
+    Phi(s, a) = rho * max_{(s_i, a_i = a)} g(s, s_i) (q_i − f)                    (eq. 4, floored)
+    Phi(s, a) = rho * g(s, s_j) (q_j − f),  j = argmax_{(s_i, a_i = a)} g(s, s_i)  ("nearest")
+
+``q_floor="queue_min"``: f = the member's lowest q over its valid entries (recomputed at every
+queue change; its lowest entry then weighs 0); a number or a ``[P]`` tensor: that constant f
+(the runners' ``shaping.q_floor=env_min``, the worst return the env allows,
+:func:`introspective_dqn.envs.worst_return`).  ``q_i − f >= 0`` for every entry under
+queue_min, and for every return the env can produce under env_min, so Φ >= 0, is 0 far from
+all entries and highest near the best ones, as on CartPole.  Nearest still picks its entry by
+g alone; the floor changes only its weight.
 
 :class:`DemonstrationPotential` is the static RLfD potential of Brys et al.
 (2015, their eq. 2; this paper's eq. 2):
@@ -40,8 +56,9 @@ then ~15 small tensor ops (one GEMM, clamp, exp, threshold, one gather, one
 addcmul, one amax, plus O(P*B) bookkeeping).
 
 Log-domain fast path (``QueuePotential``, ``mode="max_product"``, a
-:class:`~introspective_dqn.similarity.GaussianSimilarity`, every valid q >= 0 --
-always so on CartPole, whose rewards are +1).  For w >= 0 and g = exp(e),
+:class:`~introspective_dqn.similarity.GaussianSimilarity`, every valid weight w = q − f >= 0
+-- always so on CartPole, whose rewards are +1, and under any floor that holds; an entry with
+w = 0 has log w = −inf and scores like an entry of another action, so it adds 0 as in the kernel).  For w >= 0 and g = exp(e),
 ``max_i g_i q_i = exp(max_i (e_i + log q_i))``, and ``e_i + log q_i`` is bilinear in
 augmented vectors; the action match is K more rows (0 where entry i has action k,
 -1e30 elsewhere) picked by a one-hot of the queried action.  So the keys are
@@ -50,7 +67,9 @@ no ``[P, B, C]`` gather, mask, exp or product, and fewer bytes read per query th
 kernel's keys and penalty table.  It is mathematically identical to the kernel above
 (float32 rounding apart, ~1e-6 relative; the kernel's flush of ``g < 2e-35`` to 0 is
 not applied, a difference below ``2e-35 * q``); it is chunked over C like the kernel.
-Mixed-sign q (e.g. Mario's death penalty), ``"nearest"``, other similarities, or
+Under ``q_floor="queue_min"`` a merge that moves a member's floor changes all of its weights:
+the keys are then rebuilt (and a traced query is redone) instead of updated at the written slots.
+Mixed-sign weights (e.g. Mario's death penalty with no floor), ``"nearest"``, other similarities, or
 ``log_domain=False`` (for ablations and tests) use the kernel.
 
 Traced queries (``phi_traced`` / ``phi_rows_update``, the DQN batch shaping's later rounds):
@@ -313,6 +332,23 @@ def _check_rho(name: str, rho: float | Tensor, P: int | None) -> float | Tensor:
     return float(rho)
 
 
+def _check_floor(name: str, q_floor, P: int) -> Tensor | None:
+    """A constant floor as a float32 tensor (``[]`` or ``[P]``), None for ``"none"`` / ``"queue_min"``."""
+    if isinstance(q_floor, str):
+        if q_floor not in ("none", "queue_min"):
+            raise ValueError(f"{name}: q_floor must be 'none', 'queue_min', a number or a [P] tensor, got {q_floor!r}")
+        return None
+    if isinstance(q_floor, bool) or not isinstance(q_floor, int | float | Tensor):
+        raise ValueError(f"{name}: q_floor must be 'none', 'queue_min', a number or a [P] tensor, "
+                         f"got {type(q_floor).__name__}")
+    f = torch.as_tensor(q_floor).detach()
+    if f.dim() > 1 or (f.dim() == 1 and f.shape[0] != P) or f.dtype == torch.bool or f.is_complex():
+        raise ValueError(f"{name}: q_floor must be a number or a [P={P}] tensor, got {f.dtype} {tuple(f.shape)}")
+    if not bool(torch.isfinite(f).all()):
+        raise ValueError(f"{name}: q_floor must be finite, got {f.tolist()}")
+    return f.to(torch.float32)
+
+
 class QueuePotential:
     """Eq. (4): ``Phi(s, a) = rho * max_{(s_i, a)} g(s, s_i) q_i`` over an :class:`ExperienceQueue`.
 
@@ -331,6 +367,10 @@ class QueuePotential:
             action rows once and trusts every query action to lie in ``[0, n_actions)``
             (the learners' actions always do), which saves two ops per query; without it,
             any integer action is accepted (one no entry has gives 0).
+        q_floor: where q is zero (module docstring): ``"none"`` (eq. 4 as printed), ``"queue_min"``
+            (each member's lowest queued q), or a constant floor, a number or a ``[P]`` tensor
+            (e.g. the env's worst return).  Φ uses ``q − floor`` for q in both modes.  Fixed at
+            construction.
 
     This is a plain object, not an ``nn.Module``: it owns no state (the queue
     holds it), so it never duplicates the queue in a checkpoint.
@@ -346,6 +386,7 @@ class QueuePotential:
         log_domain: bool = True,
         n_actions: int | None = None,
         normalize: Literal["none", "q_range"] = "none",
+        q_floor: str | float | Tensor = "none",
     ) -> None:
         if not isinstance(queue, ExperienceQueue):
             raise ValueError(
@@ -367,6 +408,13 @@ class QueuePotential:
         if normalize not in ("none", "q_range"):
             raise ValueError(f"QueuePotential: normalize must be none|q_range, got {normalize!r}")
         self.normalize = normalize
+        self._q_floor = q_floor
+        self._floor_const = _check_floor("QueuePotential", q_floor, queue.population)
+        self._floor_key: tuple | None = None
+        self._floor_val: Tensor | None = None
+        self._weight_key: tuple | None = None
+        self._weight_val: Tensor | None = None
+        self._fast_floor: Tensor | None = None  # the floor the fast keys were built with (queue_min)
         self._scale_key: tuple | None = None
         self._scale: Tensor | None = None
         self.rho = rho
@@ -389,6 +437,37 @@ class QueuePotential:
         self._rho = _check_rho("QueuePotential", value, self.queue.population)
         self._rho_col = self._rho.to(torch.float32)[:, None] if isinstance(self._rho, Tensor) else None
 
+    @property
+    def q_floor(self) -> str | float | Tensor:
+        """Where q is zero: ``"none"``, ``"queue_min"`` or the constant floor given."""
+        return self._q_floor
+
+    def floor(self) -> Tensor | None:
+        """Each member's floor f ``[P]`` (float32) under the current queue, or None (``q_floor="none"``)."""
+        q = self.queue
+        if isinstance(self._q_floor, str) and self._q_floor == "none":
+            return None
+        key = (q.version, q.q.data_ptr(), q.q.device)
+        if key != self._floor_key or self._floor_val is None:
+            if self._floor_const is not None:
+                f = self._floor_const.to(q.q.device).expand(q.population)
+            else:  # queue_min: the lowest valid q of each member (an empty member: 0, it has no entry)
+                lo = q.q.masked_fill(~q.valid, float("inf")).amin(-1)
+                f = torch.where(torch.isinf(lo), 0.0, lo)
+            self._floor_val, self._floor_key = f.to(torch.float32).contiguous(), key
+        return self._floor_val
+
+    def _weight(self) -> Tensor:
+        """The ``[P, C]`` weights of the entries: ``q`` (no floor) or ``q − floor``."""
+        q = self.queue
+        f = self.floor()
+        if f is None:
+            return q.q
+        key = (q.version, q.q.data_ptr(), q.q.device)
+        if key != self._weight_key or self._weight_val is None:
+            self._weight_val, self._weight_key = q.q - f[:, None], key
+        return self._weight_val
+
     def _times_rho(self, phi: Tensor) -> Tensor:
         col = self._rho_col
         if col is None or col.device != phi.device:
@@ -404,8 +483,10 @@ class QueuePotential:
         if key != self._scale_key or self._scale is None:
             hi = q.q.masked_fill(~q.valid, float("-inf")).amax(-1)
             lo = q.q.masked_fill(~q.valid, float("inf")).amin(-1)
-            span = hi - lo
-            span = torch.where(span > 0, span, hi.abs())  # one distinct q: its magnitude; empty: inf
+            span = hi - lo  # the same with a floor (both ends move by it)
+            f = self.floor()
+            top = hi if f is None else hi - f  # the largest weight (q − floor)
+            span = torch.where(span > 0, span, top.abs())  # one distinct q: its weight's magnitude; empty: inf
             self._scale = torch.where(span > 0, 1.0 / span, 1.0).to(torch.float32)[:, None]
             self._scale_key = key
         scale = self._scale if rows is None else self._scale.index_select(0, rows)
@@ -459,22 +540,29 @@ class QueuePotential:
         return (q.version, q.obs.data_ptr(), q.obs.device, q.action.data_ptr(), id(self.similarity))
 
     def _rebuild_fast(self) -> None:
-        """All the fast keys ``[P, D, C]`` (None where the fast path does not apply: a q < 0)."""
+        """All the fast keys ``[P, D, C]`` (None where the fast path does not apply: a weight
+        q − floor < 0)."""
         q = self.queue
-        if bool((q.valid & (q.q < 0)).any()):
+        w = self._weight()
+        self._fast_floor = self.floor() if self._is_queue_min() else None
+        if bool((q.valid & (w < 0)).any()):
             self._fast = None
             return
         K = max(self.n_actions or 1, int(torch.where(q.valid, q.action, -1).max()) + 1)
-        # an entry with a negative action matches no query action (as in the masked kernel)
-        log_w = torch.log(q.q.clamp(min=0.0)).masked_fill_(~q.valid | (q.action < 0), float("-inf"))
+        # an entry with a negative action matches no query action (as in the masked kernel);
+        # one with weight 0 (q at the floor) gets log 0 = -inf: it adds nothing, as g * 0 in the kernel
+        log_w = torch.log(w.clamp(min=0.0)).masked_fill_(~q.valid | (q.action < 0), float("-inf"))
         rows = self._key_rows(q.obs, log_w, q.action.clamp(0, K - 1), K, None)
         self._fast, self._fast_K = _transposed(rows), K
         self._overwritten = None
 
     def _fast_write(self, merge: tuple) -> bool:
         """Update the cached keys at the slots the queue's last merge wrote (every other slot
-        is unchanged); False where the new entries break the fast path (q < 0, a new action)."""
+        is unchanged); False where the new entries break the fast path (a weight < 0, a new action)."""
         version, member, slot, obs, act, w = merge
+        f = self.floor()
+        if f is not None:
+            w = w - f[member]
         if member.numel() == 0:
             self._overwritten = (version, member, slot, self._fast.new_zeros(0, self._fast.shape[1]))
             return True
@@ -494,7 +582,8 @@ class QueuePotential:
         q = self.queue
         old, self._fast_key = self._fast_key, key
         with torch.no_grad():
-            if self._fast is not None and old is not None and old[0] == key[0] - 1 and old[1:] == key[1:]:
+            if (self._fast is not None and old is not None and old[0] == key[0] - 1 and old[1:] == key[1:]
+                    and self._floor_kept()):
                 merge = q.last_merge  # one queue change since the cache: a merge, or nothing
                 if merge is not None and merge[0] == key[0] and self._fast_write(merge):
                     return self._fast
@@ -503,6 +592,15 @@ class QueuePotential:
                     return self._fast
             self._rebuild_fast()
         return self._fast
+
+    def _is_queue_min(self) -> bool:
+        return isinstance(self._q_floor, str) and self._q_floor == "queue_min"
+
+    def _floor_kept(self) -> bool:
+        """Whether the floor the fast keys hold is still the members' floor (only queue_min's moves)."""
+        if not self._is_queue_min():
+            return True
+        return self._fast_floor is not None and bool(torch.equal(self.floor(), self._fast_floor))
 
     def _fast_query(self, obs: Tensor, action: Tensor, rows: Tensor | None) -> tuple[Tensor, Tensor, Tensor | None]:
         """The fast path's query rows ``x1 [R, B, D]``, ``|x_w|^2 [R, B]`` and, where query actions
@@ -637,7 +735,7 @@ class QueuePotential:
             return self._phi_fast(fast, obs, action)
         keys, penalty = self._prepared()
         out = masked_max_potential(
-            self.similarity, obs, keys, penalty, self.queue.q, action, self.mode, self.max_elements
+            self.similarity, obs, keys, penalty, self._weight(), action, self.mode, self.max_elements
         )
         return self._normalized(_apply_rho(out, self._rho))
 
@@ -655,7 +753,7 @@ class QueuePotential:
         keys, penalty = self._prepared()
         keys = tuple(k.index_select(0, rows) for k in keys)
         penalty = penalty.index_select(0, rows) if penalty.shape[0] > 1 else penalty
-        out = masked_max_potential(self.similarity, obs, keys, penalty, self.queue.q.index_select(0, rows),
+        out = masked_max_potential(self.similarity, obs, keys, penalty, self._weight().index_select(0, rows),
                                    action, self.mode, self.max_elements, rows if getattr(self.similarity, "per_member", False) else None)
         return self._normalized(_apply_rho(out, rho), rows)
 

@@ -37,6 +37,7 @@ post-step hook of collectors and ``env.rollout``, else the next step or reset).
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable
 from functools import partial
@@ -260,6 +261,9 @@ class IntrospectiveShaping(_ShapingBase):
             :meth:`attach_loss` checks it against the loss's value estimator.
         mode: ``"max_product"`` (eq. 4 as printed: the max over the products g·q) or
             ``"nearest"`` (§3.2's text: g·q of the most similar entry).  They differ when q < 0.
+        q_floor: where q is zero in Φ (both modes then use q − floor for q): ``"none"`` (eq. 4 as
+            printed), ``"queue_min"`` (each sub-env's lowest queued q) or a float, e.g. the task's
+            worst return (MountainCar-v0 under a 200-step limit, γ = 1: −200); see below.
         next_action: ``"greedy"`` (default): a' = â and the env writes F and r + F at every step;
             ``"taken"``: a' = the next action taken (exact look-ahead advice), F completed over
             collector batches by the stream of :meth:`stream`.
@@ -282,9 +286,12 @@ class IntrospectiveShaping(_ShapingBase):
     highest away from the stored states: the shaping repels the agent from its own experience.
     ``mode="nearest"`` uses the most similar entry: Φ = ρ g q of it, negative near the stored
     states and more so near worse ones, 0 far from all of them.  The first time the queue holds a
-    q < 0 under ``"max_product"`` a ``UserWarning`` says so and names ``mode="nearest"``.  With
-    q ≥ 0 (CartPole's +1 rewards) ``"max_product"`` favours entries both similar and good, the
-    default of every runner here (docs/deviations.md, "The TorchRL transform").
+    q < 0 under ``"max_product"`` (a q below the floor, with a float ``q_floor``) a ``UserWarning``
+    says so and names ``mode="nearest"`` and ``q_floor``.  ``q_floor="queue_min"`` or the task's worst
+    return as a float keeps the best states attractive in either mode: Φ = ρ max g·(q − floor) is
+    ≥ 0, highest near the best entries and 0 far from all (docs/deviations.md, "Negative returns:
+    where Φ's zero is").  With q ≥ 0 (CartPole's +1 rewards) ``"max_product"`` favours entries both
+    similar and good, the default of every runner here (docs/deviations.md, "The TorchRL transform").
 
     Order and batching.  It may sit anywhere after the transforms whose outputs it reads; an
     episode end raised by a later transform (``StepCounter(max_steps=...)`` appended after it, or
@@ -345,6 +352,7 @@ class IntrospectiveShaping(_ShapingBase):
         mode: str = "max_product",
         next_action: str = "greedy",
         sigma: float | Tensor | list | None = None,
+        q_floor: str | float = "none",
         q_fn=None,
         obs_dim: int | None = None,
         n_actions: int | None = None,
@@ -366,6 +374,12 @@ class IntrospectiveShaping(_ShapingBase):
             raise ValueError(f"IntrospectiveShaping: mode must be max_product|nearest, got {mode!r}")
         if next_action not in _NEXT_ACTIONS:
             raise ValueError(f"IntrospectiveShaping: next_action must be greedy|taken, got {next_action!r}")
+        if isinstance(q_floor, str) and q_floor in ("none", "queue_min"):
+            pass
+        elif isinstance(q_floor, bool) or not isinstance(q_floor, int | float) or not math.isfinite(q_floor):
+            raise ValueError(f"IntrospectiveShaping: q_floor must be 'none', 'queue_min' or a finite float, got {q_floor!r}")
+        else:
+            q_floor = float(q_floor)
         if sigma is not None:
             s = torch.as_tensor(sigma, dtype=torch.float64)
             if s.dim() > 1 or s.numel() == 0 or not bool(torch.isfinite(s).all()) or not bool((s > 0).all()):
@@ -377,7 +391,7 @@ class IntrospectiveShaping(_ShapingBase):
         if hasattr(q_fn, "out_keys") and hasattr(q_fn, "in_keys"):
             q_fn = _module_q_fn(q_fn, obs_key)
         super().__init__(None, None, float(gamma), n_actions or 1, next_action, q_fn, obs_key, action_key)
-        self.capacity, self.mode, self.max_len = int(capacity), mode, int(max_len)
+        self.capacity, self.mode, self.max_len, self.q_floor = int(capacity), mode, int(max_len), q_floor
         self._settings = {"rho": float(rho), "sigma": sigma, "obs_dim": obs_dim, "n_actions": n_actions}
         self.reward_key = None if reward_key is None else unravel_key(reward_key)
         self.out_key = out_key
@@ -410,6 +424,7 @@ class IntrospectiveShaping(_ShapingBase):
                    out_key=out_key)
         if queue is not None:
             self.queue = queue
+        self.q_floor = getattr(potential, "q_floor", "none")  # the potential's (a float, [P] tensor, ...)
         similarity = getattr(potential, "similarity", None)
         if isinstance(similarity, nn.Module):
             self.similarity = similarity
@@ -442,6 +457,8 @@ class IntrospectiveShaping(_ShapingBase):
         d = self._dims
         parts = [f"capacity={self.capacity}", f"rho={self._fmt(self.rho)}", f"gamma={self.gamma:g}",
                  f"mode={self.mode!r}", f"next_action={self.next_action!r}"]
+        if not (isinstance(self.q_floor, str) and self.q_floor == "none"):
+            parts.append(f"q_floor={self.q_floor!r}")
         if d is not None:
             parts += [f"obs_dim={d['obs_dim']}", f"n_actions={d['n_actions']}"]
             if d["batch_size"] is not None:
@@ -539,7 +556,7 @@ class IntrospectiveShaping(_ShapingBase):
         self.recorder = IntrospectionRecorder(queue, self.gamma, self.max_len)
         self.similarity = GaussianSimilarity(sigma=sigma).to(device)
         self.potential = QueuePotential(queue, self.similarity, rho=s["rho"], mode=self.mode,
-                                        n_actions=env["n_actions"])
+                                        n_actions=env["n_actions"], q_floor=self.q_floor)
         self.n_actions = env["n_actions"]
         self.__dict__["_dims"] = env
 
@@ -697,13 +714,17 @@ class IntrospectiveShaping(_ShapingBase):
         self.recorder.end_episodes(done)  # eq. 3 and FILTER (Alg. 2) for the finished sub-envs
         q = self._modules.get("queue")
         if self.mode == "max_product" and "negative" not in self._warned and q is not None:
-            if bool((q.valid & (q.q < 0)).any()):
+            floor = self.potential.floor() if hasattr(self.potential, "floor") else None
+            w = q.q if floor is None else q.q - floor[:, None]
+            if bool((q.valid & (w < 0)).any()):
                 self._warned.add("negative")
                 warnings.warn(
-                    "IntrospectiveShaping: the queue holds negative returns (q < 0) and mode='max_product' takes "
-                    "eq. 4's max over g*q literally, so the far entries (g*q close to 0) win and the potential is "
-                    "highest away from the stored states; for negative-return tasks pass mode='nearest' "
-                    "(the most similar entry's g*q, §3.2's text)", UserWarning, stacklevel=3)
+                    "IntrospectiveShaping: the queue holds negative returns (q < 0, or below q_floor) and "
+                    "mode='max_product' takes eq. 4's max over g*q literally, so the far entries (g*q close to 0) "
+                    "win and the potential is highest away from the stored states; for negative-return tasks pass "
+                    "q_floor='queue_min' or the task's worst return (Phi = rho max g*(q - floor), the best states "
+                    "attract), or mode='nearest' (the most similar entry's g*q, §3.2's text)",
+                    UserWarning, stacklevel=3)
 
     def _count_unpushed(self, frames: int) -> None:
         if self._pushed:
