@@ -390,6 +390,46 @@ class ExperienceQueue(nn.Module):
         self.last_change = (self.version, None)
         self.last_merge = None
 
+    def draw(self, u: Tensor) -> Tensor:
+        """Slots ``[P, B]`` of entries drawn uniformly from each member's valid ones, one per uniform
+        ``u [P, B]`` in ``[0, 1)``: the ``floor(u · size)``-th valid slot in slot order (an empty
+        member gets a slot it does not hold, which the caller masks out: :meth:`is_empty`).
+        Self-imitation's sample of stored ``(s, a, q)`` (learners/q_lambda.py,
+        learners/dqn_population.py); read them with :meth:`entries_at`."""
+        order, last = self._valid_order()
+        j = torch.minimum((u.to(self.device) * self.size[:, None]).long(), last)
+        return order.gather(1, j)
+
+    def entries_at(self, slot: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(obs [P, B, d], action [P, B], q [P, B])`` of each member's slots ``slot [P, B]``."""
+        P, B = slot.shape
+        flat = (slot + self._arange(P)[:, None] * self.capacity).view(-1)
+        return (self.obs.view(-1, self.obs_dim).index_select(0, flat).view(P, B, self.obs_dim),
+                self.action.view(-1).index_select(0, flat).view(P, B), self.q.view(-1).index_select(0, flat).view(P, B))
+
+    def _valid_order(self) -> tuple[Tensor, Tensor]:
+        """``[P, C]`` each member's slots, its valid ones first in slot order, and ``[P, 1]`` its
+        ``size − 1`` (0 when empty), cached: after a merge into some members (:attr:`last_change`)
+        only their rows are redone, so a draw per step does not re-sort the whole queue."""
+        cache = self.__dict__.get("_order_cache")
+        version, rows = self.last_change
+        if cache is not None and cache[0] == self.version and cache[1].device == self.device:
+            return cache[1], cache[2]
+        if (cache is not None and cache[0] == self.version - 1 and version == self.version and rows is not None
+                and cache[1].device == self.device):
+            order, last = cache[1], cache[2]
+            if rows.numel():
+                order.index_copy_(0, rows, self._valid_first(self.valid.index_select(0, rows)))
+                last.index_copy_(0, rows, (self.size.index_select(0, rows) - 1).clamp_(min=0)[:, None])
+        else:
+            order, last = self._valid_first(self.valid), (self.size - 1).clamp_(min=0)[:, None]
+        self.__dict__["_order_cache"] = (self.version, order, last)
+        return order, last
+
+    @staticmethod
+    def _valid_first(valid: Tensor) -> Tensor:
+        return torch.sort((~valid).to(torch.uint8), dim=1, stable=True).indices
+
     def is_empty(self) -> Tensor:
         """``[P]`` bool: which members hold no entry."""
         return self.size == 0

@@ -26,19 +26,24 @@ import torch
 class Purpose(enum.IntEnum):
     """What a learner draws a step's random numbers for (the lane of its counter).
 
-    A learner at step t draws at counter ``t * LANES_PER_STEP + purpose``, so the two
-    draws of one step are unrelated and a member's numbers depend only on its own seed
-    and step.
+    A learner at step t draws its actions at counter ``t * LANES_PER_STEP + purpose``, so the
+    two draws of one step are unrelated and a member's numbers depend only on its own seed
+    and step.  The purposes from :attr:`SELF_IMITATION` on are not lanes of that layout (it
+    stays two counters a step, so adding one changes no earlier draw): each draws from its own
+    stream, :func:`purpose_keys` of the member keys, at a counter of its own.
     """
 
     #: ε-greedy a′ in s′ (Alg. 1 line 12)
     NEXT_ACTION = 0
     #: ε-greedy first action of a new episode (Alg. 1 line 7)
     RESET_ACTION = 1
+    #: self-imitation's draw of stored queue entries (its own stream, :func:`purpose_keys`)
+    SELF_IMITATION = 2
 
 
-#: counters a learner uses per step (one per :class:`Purpose`)
-LANES_PER_STEP = len(Purpose)
+#: counters a learner uses per step for its actions (:attr:`Purpose.NEXT_ACTION` and
+#: :attr:`Purpose.RESET_ACTION`; the later purposes have streams of their own)
+LANES_PER_STEP = 2
 
 _MASK32 = 0xFFFFFFFF
 _MUL = 0x45D9F3B  # < 2**27, so a 32-bit value times it stays below 2**59
@@ -56,6 +61,13 @@ def member_keys(seeds: torch.Tensor) -> torch.Tensor:
     """Derive a 32-bit stream key for each member seed ``[P]`` (int64)."""
     s = seeds.to(torch.int64) & _MASK32
     return _mix32(_mix32(s) ^ _GOLDEN)
+
+
+def purpose_keys(keys: torch.Tensor, purpose: Purpose | int) -> torch.Tensor:
+    """The member stream keys ``[P]`` of ``purpose``'s own stream, derived from ``keys [P]``
+    (:func:`member_keys`): a keyed remix, so the stream's numbers are unrelated to those of the
+    member's action lanes at every counter."""
+    return _mix32(keys ^ ((int(purpose) * _GOLDEN) & _MASK32))
 
 
 def uniform(keys: torch.Tensor, counter: torch.Tensor | int, n: int) -> torch.Tensor:

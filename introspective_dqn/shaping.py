@@ -232,6 +232,23 @@ class IntrospectionRecorder(nn.Module):
         self.length.add_(count)
 
     @torch.no_grad()
+    def record_batch(self, obs: Tensor, action: Tensor, reward: Tensor, done: Tensor) -> None:
+        """Record a ``[P, T]`` batch of steps (``obs [P, T, d]``, ``action``, ``reward``, ``done [P, T]``
+        bool, time last) whose episodes may end inside it: each member's steps up to its k-th end
+        are recorded and its episode offered to the queue before its later steps (the recording of
+        :class:`~introspective_dqn.transforms.BatchIntrospectiveShaping`, without Φ).  The Python
+        loop runs over the batch's episode ends (rounds), never over steps or members."""
+        done = done.to(self.length.device)
+        seg = torch.cumsum(done, 1) - done.long()  # episode ends before step t, per member
+        n_rounds = int(seg[:, -1].max()) + 1
+        for k in range(n_rounds):
+            in_k = seg == k
+            self.record_steps(obs, action, reward, in_k)  # Alg. 1 line 14
+            ends = (in_k & done).any(1)
+            if bool(ends.any()):
+                self.end_episodes(ends)  # Alg. 1 lines 18-22
+
+    @torch.no_grad()
     def end_episodes(self, done: Tensor) -> None:
         """Estimate (eq. 3) and FILTER (Alg. 2) the episodes of the ``done [P]`` members, then clear them.
 

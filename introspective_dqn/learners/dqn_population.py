@@ -36,6 +36,16 @@ act and replay counters of the random streams.  Member k's random numbers are
 :mod:`introspective_dqn.rng` streams keyed by its seed alone, so member k's replay indices and
 ε-greedy draws do not depend on the other members or on P.
 
+Self-imitation (Oh et al. 2018; ``agent.sil_weight`` = w > 0, docs/deviations.md): with a queue
+attached (:attr:`PopulationDQNLearner.sil_queue`, the members' introspective
+:class:`~introspective_dqn.queue.ExperienceQueue`), each gradient step adds to L_k
+
+    w · (1/B) Σ_j ½ · max(R_j − Q(s_j, a_j; θ_k), 0)²
+
+over B = ``batch_size`` entries (s_j, a_j, R_j) drawn uniformly, with replacement, from member k's
+queue (its own stream, ``rng.Purpose.SELF_IMITATION``, at counter ``n_updates``), R_j the
+entry's Monte Carlo return (eq. 3, the agent's γ); nothing for a member whose queue is empty.
+
 Two implementations of the forward pass give the same function (tested against each other
 and against ``DQNLoss``): ``impl="vmap"`` (any module, ``vmap`` + ``to_module``) and
 ``impl="bmm"`` (the :class:`~introspective_dqn.qfunctions.mlp.MLPQ` of Linear/ReLU layers as
@@ -154,6 +164,12 @@ class PopulationDQNLearner:
         #: ``(obs [P, B, d], action [P, B], next_obs, terminated [P, B]) -> F [P, B]`` added to the
         #: replayed reward at each sample (None: the stored reward is used as it is)
         self.shaping_fn = None
+        #: self-imitation (module docstring): the members' queue (None: off) and its weight, a float
+        #: or ``[P]`` values; the last step's SIL loss ``[P]`` (None before one)
+        self.sil_queue = None
+        self.sil_weight: float | torch.Tensor = float(getattr(a, "sil_weight", 0.0))
+        self.last_sil_loss: torch.Tensor | None = None
+        self._sil_keys = rng.purpose_keys(self.keys, rng.Purpose.SELF_IMITATION)
         self.n_updates = 0  # gradient steps (each member takes one per update)
         self.n_acts = 0     # act() calls (one action per member each)
         self.frames = 0     # frames collected per member (ε's schedule)
@@ -257,14 +273,32 @@ class PopulationDQNLearner:
             target = (reward + self.gamma * (~terminated).int() * next_value).squeeze(-1)
         return F.mse_loss(pred, target, reduction="none").mean(-1)
 
+    def sil_loss(self, queue) -> torch.Tensor:
+        """``[P]``: each member's self-imitation loss (module docstring) on ``batch_size`` entries drawn
+        from its own rows of ``queue`` by its stream at counter ``n_updates`` (graph to θ; 0 for a
+        member whose queue is empty)."""
+        u = rng.uniform(self._sil_keys, self.n_updates, self.a.batch_size)  # [P, B]
+        obs, action, ret = queue.entries_at(queue.draw(u))  # [P, B, d], [P, B], [P, B]
+        dev = self._members.device
+        pred = self.q_values(self.params, obs.to(dev)).gather(-1, action.to(dev).unsqueeze(-1)).squeeze(-1)
+        gap = (ret.to(dev) - pred).clamp(min=0.0)
+        return torch.where(queue.size.to(dev) > 0, 0.5 * gap.square().mean(-1), torch.zeros((), device=dev))
+
     def update(self):
-        """One gradient step for every member on its own replay sample; returns
-        ``(loss [P], sample [P, B], synced)``, where ``synced`` says the target networks were
-        just copied from the online ones."""
+        """One gradient step for every member on its own replay sample (and its self-imitation loss,
+        with a queue attached and a weight > 0: :attr:`last_sil_loss`); returns ``(TD loss [P],
+        sample [P, B], synced)``, where ``synced`` says the target networks were just copied from
+        the online ones."""
         sample = self.sample()
         loss = self.loss(sample)
+        total = loss
+        w = self.sil_weight
+        if self.sil_queue is not None and (bool((w > 0).any()) if isinstance(w, torch.Tensor) else w > 0):
+            sil = self.sil_loss(self.sil_queue)
+            total = loss + sil * (w.to(sil) if isinstance(w, torch.Tensor) else w)
+            self.last_sil_loss = sil.detach()
         self.optim.zero_grad(set_to_none=True)
-        loss.sum().backward()  # θ_k only enters L_k: member k's gradient is ∇L_k
+        total.sum().backward()  # θ_k only enters L_k: member k's gradient is ∇L_k
         if self.max_grad_norm is not None:
             self._clip(self.max_grad_norm)
         self.optim.step()

@@ -33,6 +33,18 @@ are kept as separate traces).
 α/n_active · δ · e (the usual tile-coding normalisation), unless
 ``normalize_alpha=False`` (then every active weight moves by α · δ · e).
 
+Self-imitation (Oh et al. 2018, ``agent.sil_weight``; docs/deviations.md, "Self-imitation (SIL)
+from the introspective queue").  With a queue attached (:meth:`set_sil_queue`) and a weight w > 0,
+after the TD update of step t every member whose queue holds entries draws one of them, (s_d, a_d,
+R) with R its Monte Carlo return (eq. 3), uniformly (its own stream, ``Purpose.SELF_IMITATION``
+at counter t), and takes a semi-gradient step on ½ · max(R − Q(s_d, a_d), 0)²:
+
+    w[i, a_d] ← w[i, a_d] + α w / n_active · max(R − Q(s_d, a_d), 0)   for each active i of s_d
+
+(α w without the 1/n_active when ``normalize_alpha=False``), the step size taken in float64 and
+cast to float32 as the TD step's.  Nothing moves where R ≤ Q(s_d, a_d), for a member with an
+empty queue, w = 0 or a skipped step; with w = 0 for every member nothing is drawn at all.
+
 Random numbers (ε-greedy, tie-breaking) come from :mod:`introspective_dqn.rng`
 keyed by the member's seed and its own step count, so a member's run does not
 depend on the population around it.
@@ -148,6 +160,8 @@ class WatkinsQLambda(nn.Module):
         trace_threshold, max_trace_len: the truncated-trace bound.
         normalize_alpha: split α over the n active features (α is then the step
             size of Q(s, a)); otherwise every active weight moves by α·δ·e.
+        sil_weight: self-imitation's weight (module docstring), a float or ``[P]`` values; it acts
+            once a queue is attached with :meth:`set_sil_queue`.
     """
 
     #: steps of random numbers generated per call
@@ -164,6 +178,7 @@ class WatkinsQLambda(nn.Module):
         trace_threshold: float = 1e-4,
         max_trace_len: int = 64,
         normalize_alpha: bool = True,
+        sil_weight: float | torch.Tensor = 0.0,
     ):
         super().__init__()
         self.qfn = qfn
@@ -207,11 +222,24 @@ class WatkinsQLambda(nn.Module):
         step_size = self.alpha / T if normalize_alpha else self.alpha  # float64, like the float path
         self._step_size = step_size if isinstance(step_size, float) else step_size.to(dev, torch.float32)
         self._epsilon = self.epsilon if isinstance(self.epsilon, float) else self.epsilon.to(dev, torch.float32)
+        # self-imitation: the step size α·w (/ n_active), float64 then float32 as the TD step's; the
+        # members it moves (None: all, when they share it); its own random stream
+        self.sil_weight = _per_member("sil_weight", sil_weight, P)
+        if isinstance(self.sil_weight, float) and self.sil_weight < 0.0 or (
+                not isinstance(self.sil_weight, float) and bool((self.sil_weight < 0).any())):
+            raise ValueError(f"WatkinsQLambda: sil_weight must be >= 0, got {sil_weight!r}")
+        sil_step = step_size * self.sil_weight
+        if isinstance(sil_step, float):
+            self._sil_step, self._sil_on = (sil_step if sil_step > 0.0 else None), None
+        else:
+            self._sil_step, self._sil_on = sil_step.to(dev, torch.float32), (sil_step > 0).to(dev)
+        self.register_buffer("sil_keys", rng.purpose_keys(self.keys, rng.Purpose.SELF_IMITATION), persistent=False)
+        self.__dict__["sil_queue"] = None  # a plain reference, not a submodule (the runner checkpoints it)
 
     def per_member(self, name: str) -> torch.Tensor:
         """``[P]`` float64 values of the hyperparameter ``name`` (``"gamma"``, ``"lam"``,
-        ``"alpha"`` or ``"epsilon"``), whether the members share it or not."""
-        if name not in ("gamma", "lam", "alpha", "epsilon"):
+        ``"alpha"``, ``"epsilon"`` or ``"sil_weight"``), whether the members share it or not."""
+        if name not in ("gamma", "lam", "alpha", "epsilon", "sil_weight"):
             raise ValueError(f"WatkinsQLambda.per_member: unknown hyperparameter {name!r}")
         v = getattr(self, name)
         P = self.qfn.weight.shape[0]
@@ -320,11 +348,54 @@ class WatkinsQLambda(nn.Module):
             self.tr_flat.index_put_(at, flat)
             self.trace.index_put_(at, self._one)
         w.index_add_(0, self.tr_flat.view(-1), (self.trace * (delta * self._step_size)[:, None, None]).view(-1))
+        queue = self.__dict__["sil_queue"]
+        if queue is not None and self._sil_step is not None:
+            self.self_imitate(queue, t, skip)
 
         # Watkins' cut / episode end: every trace written so far dies
         self.next_decay = torch.where(cut[:, None, None], self._zero, self._gamma_lambda)
         self.t = t + 1
         return delta
+
+    def _sil_uniform(self, t: int) -> torch.Tensor:
+        """``[P, 1]``: each member's self-imitation uniform at step ``t`` (its own stream at counter t),
+        drawn ``_CHUNK`` steps at a time (``uniform_grid``: the same numbers as one by one)."""
+        start, chunk = self._chunks.get(int(rng.Purpose.SELF_IMITATION), (None, None))
+        if chunk is None or not (start <= t < start + self._CHUNK):
+            start = t
+            steps = torch.arange(start, start + self._CHUNK, device=self.keys.device)
+            chunk = rng.uniform_grid(self.sil_keys, steps, 1)[:, :, 0]  # [P, CHUNK]
+            self._chunks[int(rng.Purpose.SELF_IMITATION)] = (start, chunk)
+        i = t - start
+        return chunk[:, i:i + 1]
+
+    def set_sil_queue(self, queue) -> None:
+        """Self-imitate from ``queue`` (an :class:`~introspective_dqn.queue.ExperienceQueue` of these P
+        members, or None: off) after every :meth:`update`; a no-op while ``sil_weight`` is 0."""
+        if queue is not None and queue.population != self.qfn.weight.shape[0]:
+            raise ValueError(f"WatkinsQLambda.set_sil_queue: a queue of {queue.population} members for "
+                             f"{self.qfn.weight.shape[0]}")
+        self.__dict__["sil_queue"] = queue
+
+    def self_imitate(self, queue, t: int, skip: torch.Tensor | None = None) -> torch.Tensor:
+        """Self-imitation at step ``t`` (module docstring): one uniformly drawn entry (s_d, a_d, R) of
+        each member's ``queue``, and ``w ← w + α·w_sil/n · max(R − Q(s_d, a_d), 0)`` on a_d's active
+        weights of s_d.  ``skip [P]``: members that do not move.  Returns ``max(R − Q, 0) [P]``
+        (0 for the members that did not move)."""
+        if self._sil_step is None:
+            return torch.zeros(self.qfn.weight.shape[0], device=self.keys.device)
+        obs, action, ret = queue.entries_at(queue.draw(self._sil_uniform(t)))  # [P, 1, d], [P, 1], [P, 1]
+        rows = self.qfn.features(obs[:, 0])  # [P, T] member-global features of s_d
+        flat = torch.add(action, rows, alpha=self._A)
+        w = self.qfn.weight.view(-1)
+        on = queue.size > 0
+        if self._sil_on is not None:
+            on = on & self._sil_on
+        if skip is not None:
+            on = on & ~skip
+        gap = torch.where(on, (ret[:, 0] - w.take(flat).sum(-1)).clamp_(min=0.0), self._zero)
+        w.index_add_(0, flat.view(-1), (gap * self._sil_step)[:, None].expand_as(flat).reshape(-1))
+        return gap
 
     def moved_members(self, state: dict, old: torch.Tensor, new: torch.Tensor, K: int) -> dict:
         """``state`` (this class's ``state_dict``, its member rows those of the members at positions
