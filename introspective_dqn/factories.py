@@ -17,8 +17,9 @@ import torch
 
 from introspective_dqn.config import Config, ConfigError, UserError
 from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos
-from introspective_dqn.envs import ENV_IDS
-from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs import ENV_IDS, worst_return
+from introspective_dqn.envs.classic import POPULATION_ENVS, make_population_env
+from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.potential import (
     DemonstrationPotential,
     EmbeddingQueuePotential,
@@ -36,7 +37,7 @@ from introspective_dqn.similarity import (
 )
 
 __all__ = ["make_env", "make_tile_coder", "make_qfunction", "make_q_network", "make_similarity", "make_shaping",
-           "load_demos_for", "rho_at", "schedule_rho", "Members"]
+           "load_demos_for", "rho_at", "schedule_rho", "Members", "q_floor_of"]
 
 
 class Members:
@@ -66,32 +67,40 @@ class Members:
 def make_env(cfg: Config, seeds: list[int] | None = None, members: Members | None = None):
     """The population's vector env: P copies, autoreset disabled (finished members are reset by us);
     member k's emulator is seeded ``seeds[k]`` (default ``cfg.seed + k``; CartPole is seeded at reset).
-    ``members``: CartPole members with their own time limits (``env.max_steps``)."""
+    ``members``: CartPole, MountainCar or Acrobot members with their own time limits (``env.max_steps``);
+    every env's members with their own ``env.reward_delay`` (introspective_dqn/envs/delay.py)."""
     e = cfg.env
-    if e.name == "cartpole":
+    delay = e.reward_delay if members is None else members.values(lambda c: c.env.reward_delay)
+    if e.name in POPULATION_ENVS:  # CartPole, MountainCar, Acrobot: seeded at reset
         limit = e.max_steps if members is None else members.values(lambda c: c.env.max_steps)
-        return PopulationCartPole(num_envs=cfg.population, max_episode_steps=limit)
+        return make_population_env(e.name, cfg.population, limit, delay)
     if e.name == "mario":
         from introspective_dqn.envs.mario import make_mario_vector_env
 
-        return make_mario_vector_env(
+        return with_reward_delay(make_mario_vector_env(
             cfg.population, seeds=seeds or [cfg.seed + k for k in range(cfg.population)], mode=e.vector_mode,
             world=e.world, stage=e.stage, frame_skip=e.frame_skip, max_steps=e.max_steps,
             reward_weights=asdict(e.reward),
-        )
+        ), delay)
     raise ConfigError(f"env={e.name} is not supported")
 
 
 # ------------------------------------------------------------- Q-functions
+def has_tile_box(cfg: Config) -> bool:
+    """Whether ``env`` gives a box for the tile coder (``env.tile_low``/``tile_high``: CartPole,
+    MountainCar, Acrobot; Mario's integer features are one-hot coded instead)."""
+    return hasattr(cfg.env, "tile_low") and hasattr(cfg.env, "tile_high")
+
+
 def make_tile_coder(cfg: Config, device: torch.device | str | None = None) -> TileCoder:
-    """The CartPole tile coder of ``qfunction=tile`` over the box ``env.tile_low`` … ``env.tile_high``."""
+    """The tile coder of ``qfunction=tile`` over the box ``env.tile_low`` … ``env.tile_high``."""
     return TileCoder.from_config(cfg.env, cfg.qfunction, device=device)
 
 
 def make_qfunction(cfg: Config, env, n_actions: int, device: torch.device) -> LinearQ:
-    """Tile coding on CartPole; on Mario's integer features one tiling per feature with one
-    tile per value (a one-hot code, see docs/mario.md)."""
-    if cfg.env.name == "cartpole":
+    """Tile coding over the env's box (CartPole, MountainCar, Acrobot); on Mario's integer features
+    one tiling per feature with one tile per value (a one-hot code, see docs/mario.md)."""
+    if has_tile_box(cfg):
         coder = make_tile_coder(cfg, device)
     else:
         space = env.single_observation_space
@@ -106,7 +115,7 @@ def make_q_network(cfg: Config, obs_dim: int, n_actions: int):
     q = cfg.qfunction
     if q.name == "mlp":
         return make_mlp_qnet(obs_dim, n_actions, q.hidden)
-    if q.name == "tile" and cfg.env.name == "cartpole":
+    if q.name == "tile" and has_tile_box(cfg):
         if q.init != 0.0:
             raise ConfigError("qfunction.init is only implemented for agent=q_lambda (the DQN tile head starts at 0)")
         return make_tile_qnet(make_tile_coder(cfg), n_actions)
@@ -159,8 +168,8 @@ def make_similarity(cfg: Config, obs_dim: int, dev: torch.device, members: Membe
     """g of eq. 1 on raw states (``similarity=raw``; ``members``: one σ per member) or the tile-overlap
     similarity (``similarity=tile``)."""
     if cfg.similarity.name == "tile":
-        if cfg.qfunction.name != "tile" or cfg.env.name != "cartpole":
-            raise ConfigError("similarity=tile needs qfunction=tile and env=cartpole")
+        if cfg.qfunction.name != "tile" or not has_tile_box(cfg):
+            raise ConfigError(f"similarity=tile needs qfunction=tile on a tile-coded env (not env={cfg.env.name})")
         return TileSimilarity(make_tile_coder(cfg, dev))
     if cfg.similarity.name == "embedding":
         raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
@@ -185,20 +194,24 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
     :class:`~introspective_dqn.similarity.EmbeddingSimilarity`, which gets an
     :class:`~introspective_dqn.potential.EmbeddingQueuePotential`).  ``members``: the members'
     own ρ (and schedule keys), σ, time limits and whether demos seed their queues; ``gamma`` is
-    then a float or the members' ``[P]`` γ.
+    then a float or the members' ``[P]`` γ.  Self-imitation (``agent.sil_weight > 0``) needs the
+    queue and recorder without a potential too: with ``shaping=none`` they come without one.
     Returns ``(potential or None, queue or None, recorder or None)``.
     """
     sh = cfg.shaping
     seeded = None if members is None else members.values(lambda c: c.demos is not None)
     source = cfg if members is None else next((c for c in members.cfgs if c.demos is not None), cfg)
     demos = load_demos_for(source, obs_dim, n_actions)
-    if sh.name == "none":
+    sil = any(getattr(c.agent, "sil_weight", 0.0) > 0 for c in ([cfg] if members is None else members.cfgs))
+    if sh.name == "none" and not sil:
         if demos is not None:
-            raise ConfigError("demos= is only used with shaping=introspective or shaping=rlfd")
+            raise ConfigError("demos= is only used with shaping=introspective or shaping=rlfd (or agent.sil_weight > 0)")
         return None, None, None
-    if similarity is None:
+    if sh.name == "rlfd" and sil:
+        raise ConfigError("agent.sil_weight > 0 needs shaping=none or shaping=introspective (shaping=rlfd keeps no queue)")
+    if sh.name != "none" and similarity is None:  # shaping=none here: self-imitation's queue alone, F = 0
         similarity = make_similarity(cfg, obs_dim, dev, members)
-    rho = rho_at(sh, torch.zeros(cfg.population, dtype=torch.int64), members).to(dev)
+    rho = None if sh.name == "none" else rho_at(sh, torch.zeros(cfg.population, dtype=torch.int64), members).to(dev)
     if sh.name == "rlfd":
         if demos is None or (seeded is not None and not all(seeded)):
             raise ConfigError("shaping=rlfd needs demos=PATH (Brys et al. 2015 shape from demonstrations)")
@@ -209,5 +222,26 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
         demos.seed_queue(queue, gamma, members=mask)
     max_len = cfg.env.max_steps if members is None else max(members.values(lambda c: c.env.max_steps))
     recorder = IntrospectionRecorder(queue, gamma, max_len=max_len, obs_dim=obs_dim)
+    if sh.name == "none":
+        return None, queue, recorder
     kind = EmbeddingQueuePotential if isinstance(similarity, EmbeddingSimilarity) else QueuePotential
-    return kind(queue, similarity, rho=rho, mode=sh.mode, n_actions=n_actions, normalize=sh.normalize), queue, recorder
+    return kind(queue, similarity, rho=rho, mode=sh.mode, n_actions=n_actions, normalize=sh.normalize,
+                q_floor=q_floor_of(cfg, gamma, members)), queue, recorder
+
+
+def q_floor_of(cfg: Config, gamma: float | torch.Tensor, members: Members | None = None):
+    """``shaping.q_floor`` as :class:`~introspective_dqn.potential.QueuePotential` takes it: ``"none"``,
+    ``"queue_min"``, or for ``env_min`` the worst return the env allows
+    (:func:`~introspective_dqn.envs.worst_return`; ``gamma`` a float or the members' ``[P]`` γ and
+    ``members`` their own time limits and reward delays: a ``[P]`` float64 floor where they differ)."""
+    kind = cfg.shaping.q_floor
+    if kind != "env_min":
+        return kind
+    T, K = cfg.env.max_steps, cfg.env.reward_delay
+    if members is not None:  # the members' own time limits and delays, where they differ
+        T, K = (v[0] if all(x == v[0] for x in v) else torch.tensor(v)
+                for v in (members.values(lambda c: c.env.max_steps), members.values(lambda c: c.env.reward_delay)))
+    if isinstance(gamma, torch.Tensor) and gamma.dim() == 0:
+        gamma = float(gamma)
+    floor = worst_return(cfg.env.name, gamma, T, K)
+    return float(floor) if isinstance(floor, torch.Tensor) and floor.numel() == 1 else floor

@@ -4,8 +4,9 @@ The same algorithm as :mod:`introspective_dqn.runners.dqn` (DQN of Mnih et al. 2
 CleanRL's CartPole settings; introspective shaping of the paper's eq. 4 and Alg. 1 lines 14,
 18–22 on the collected transitions), for P independent members at once. Read top to bottom:
 
-* env — :class:`~introspective_dqn.envs.cartpole.PopulationCartPole` (member k seeded with its
-  own seed, CartPole-v1's dynamics) as one batch-``[P]`` TorchRL env (``GymWrapper``, autoreset
+* env — the numpy population env of ``env=`` (:class:`~introspective_dqn.envs.cartpole.PopulationCartPole`,
+  or MountainCar / Acrobot from :mod:`introspective_dqn.envs.classic`; member k seeded with its
+  own seed, gymnasium's dynamics; behind ``env.reward_delay``) as one batch-``[P]`` TorchRL env (``GymWrapper``, autoreset
   disabled: the collector resets a finished member through ``"_reset"``, so no bogus autoreset
   transition is collected);
 * policy — ε-greedy over the members' stacked Q-networks
@@ -21,6 +22,9 @@ CleanRL's CartPole settings; introspective shaping of the paper's eq. 4 and Alg.
   env reward and adds F under the current queue at sample time (a loss-side shaping: the replayed
   transitions then all share one potential, so F telescopes as in Ng et al. 1999), with â the
   online network's greedy action in s′; the rows' shaped return stays the collection-time one.
+  With ``agent.sil_weight > 0`` each step adds the self-imitation loss on entries of the member's
+  queue (learners/dqn_population.py); with ``shaping=none`` the queue is then fed without a
+  potential (F = 0).
 
 Member k of a ``seed=s`` population trains as a ``population=1 agent.learner=stacked`` run with
 ``seed=s+k`` (tests/runners/test_dqn_population_runner.py): its network is built under its own
@@ -44,9 +48,9 @@ from torchrl.collectors import Collector
 
 from introspective_dqn.checkpoint import restore_shaping, shaping_state
 from introspective_dqn.config import Config, ConfigError
-from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs.classic import POPULATION_ENVS
 from introspective_dqn.envs.torchrl_env import wrap_vec
-from introspective_dqn.factories import Members, make_shaping, schedule_rho
+from introspective_dqn.factories import Members, make_env, make_shaping, schedule_rho
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.qfunctions.mlp import MLPQ
 from introspective_dqn.runners.harness import Job, RunContext
@@ -75,8 +79,8 @@ def member_networks(cfg: Config, seeds: list[int], obs_dim: int, n_actions: int)
 def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = None,
                          jobs: list[Job] | None = None):
     a, sh, dev = cfg.agent, cfg.shaping, torch.device(cfg.device)
-    if cfg.env.name != "cartpole":
-        raise ConfigError(f"agent.learner=stacked runs on env=cartpole, got env={cfg.env.name}")
+    if cfg.env.name not in POPULATION_ENVS:
+        raise ConfigError(f"agent.learner=stacked runs on env={'|'.join(POPULATION_ENVS)}, got env={cfg.env.name}")
     if cfg.qfunction.name != "mlp":
         raise ConfigError("agent.learner=stacked needs qfunction=mlp")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
@@ -86,7 +90,7 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     P = cfg.population
     members = Members([(j.cfg, j.cfg.population) for j in ctx.jobs]) if len(ctx.jobs) > 1 else None
     ctx.seed_everything()
-    vec = PopulationCartPole(num_envs=P, max_episode_steps=cfg.env.max_steps)
+    vec = make_env(cfg, ctx.seeds, members)  # the members' time limits and reward delays
     env = wrap_vec(vec, device=cfg.device)
     vec.reset(seed=ctx.seeds)  # member k's start states: its own generator (the collector's reset continues it)
     obs_dim, n_actions = int(vec.single_observation_space.shape[0]), int(vec.single_action_space.n)
@@ -116,6 +120,8 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
             return shaping_reward(potential.phi(obs, action), potential.phi(next_obs, best), f_gamma, terminated)
 
         learner.shaping_fn = sample_shaping
+    if a.sil_weight > 0:
+        learner.sil_queue = queue  # self-imitation from the members' queues (made with or without Φ)
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
     episode = MemberEpisodeSums(P)
 
@@ -145,6 +151,8 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
         while not ctx.done(loop["collected"]):
             t0 = time.perf_counter()
             batch = next(it)  # ENV STEP: train_frequency frames of every member, through the shaping
+            if shaper is None and recorder is not None:  # a queue without Φ (self-imitation's): fed here
+                record_batch(recorder, batch)
             loop["t_sampling"] += time.perf_counter() - t0
             before = loop["collected"]
             loop["collected"] = collected = before + batch.shape[-1]
@@ -175,6 +183,8 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
                 ctx.log(collected, {"charts/epsilon": learner.epsilon,
                                     "losses/td_loss": [float(last_loss[sl].mean()) for sl in ctx.members],
                                     "losses/q_values": [float(last_q[sl].mean()) for sl in ctx.members],
+                                    **({} if learner.last_sil_loss is None else {"losses/sil_loss": [
+                                        float(learner.last_sil_loss[sl].mean()) for sl in ctx.members]}),
                                     "time/sampling": loop["t_sampling"], "time/training": loop["t_training"]},
                         td=False)
             if ctx.stop_requested():
@@ -184,6 +194,18 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     return ctx.finish(loop["collected"], {
         "time_sampling": loop["t_sampling"], "time_training": loop["t_training"], "n_updates": learner.n_updates,
         "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0})
+
+
+def record_batch(recorder, batch) -> None:
+    """Alg. 1 lines 14, 18–22 on a collector batch ``[P, T]`` without a potential: its steps into
+    the members' episodes, the finished episodes into their queues."""
+    P, T = batch.shape
+    act = batch.get("action")
+    act = act.reshape(P, T, -1).argmax(-1) if act.dim() > 2 else act.reshape(P, T)
+    nxt = batch.get("next")
+    done = (nxt.get("terminated") | nxt.get("truncated")).reshape(P, T)
+    recorder.record_batch(batch.get("observation").reshape(P, T, -1).float(), act.long(),
+                          nxt.get("reward").reshape(P, T).float(), done)
 
 
 class MemberEpisodeSums:

@@ -5,7 +5,8 @@ One vectorised step advances every member (CleanRL style, top to bottom):
 * lines 6–7  — the first state and ε-greedy action;
 * lines 10–11 — the env step;
 * line 12    — a′ in s′, ε-greedy from Q;
-* line 13    — F = γΦ(s′, a′)(1 − terminal) − Φ(s, a) and the Watkins Q(λ) update;
+* line 13    — F = γΦ(s′, a′)(1 − terminal) − Φ(s, a) and the Watkins Q(λ) update (then, with
+  ``agent.sil_weight > 0``, one self-imitation step per member from its queue: learners/q_lambda.py);
 * line 14    — record (s_t, a_t, r_t) of the episode;
 * lines 18–22 — at an episode's end, Monte Carlo returns (eq. 3) and FILTER (Alg. 2) into
   the member's queue; then the member's new episode starts (lines 6–7).
@@ -27,7 +28,7 @@ skip autograd's version-counter bookkeeping, which made the loop 1.09–1.17× f
 (interleaved A/B, docs/experiments.md, "Speed").
 
 Seeding, outputs, signals and checkpoints are the harness's
-(:class:`~introspective_dqn.runners.harness.RunContext`); on CartPole a resume continues bit for
+(:class:`~introspective_dqn.runners.harness.RunContext`); on CartPole, MountainCar and Acrobot a resume continues bit for
 bit (the env is snapshotted), on Mario in-flight episodes restart.
 """
 
@@ -40,7 +41,7 @@ import numpy as np
 import torch
 
 from introspective_dqn.config import Config
-from introspective_dqn.envs.cartpole import PopulationCartPole
+from introspective_dqn.envs.delay import can_snapshot
 from introspective_dqn.envs.retire import retire_members
 from introspective_dqn.factories import (
     Members,
@@ -103,17 +104,19 @@ class Retirement:
 def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.device, seeds: list[int],
                 members: Members | None, hyper: tuple, rows: np.ndarray) -> tuple:
     """Fresh parts for the members ``rows`` of the population (runners/compaction.py), with those
-    members' γ, λ, α, ε (``hyper``: each a float or ``[P]`` values) and configs: ``(parts, potential,
+    members' γ, λ, α, ε and self-imitation weight (``hyper``: each a float or ``[P]`` values) and configs: ``(parts, potential,
     members, f_gamma)``, ``parts`` the per-member state (learner and weight table, tally, queue,
     recorder) by name, then the potential, the members' view and the γ of F."""
     sub_cfg = replace(cfg, population=len(rows))
     sub = None if members is None else Members([(members.cfgs[i], 1) for i in rows])
     pick = torch.as_tensor(rows)
-    gamma, lam, alpha, epsilon = (v if isinstance(v, float) else v.index_select(0, pick) for v in hyper)
+    gamma, lam, alpha, epsilon, sil_weight = (v if isinstance(v, float) else v.index_select(0, pick) for v in hyper)
     a = cfg.agent
     agent = WatkinsQLambda(make_qfunction(sub_cfg, env, n_actions, dev), gamma, lam, alpha, epsilon,
-                           torch.tensor([seeds[i] for i in rows]), a.trace_threshold, a.max_trace_len, a.normalize_alpha)
+                           torch.tensor([seeds[i] for i in rows]), a.trace_threshold, a.max_trace_len, a.normalize_alpha,
+                           sil_weight=sil_weight)
     potential, queue, recorder = make_shaping(sub_cfg, obs_dim, n_actions, gamma, dev, members=sub)
+    agent.set_sil_queue(queue)  # self-imitation from the queue (agent.sil_weight > 0; else a no-op)
     parts = {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder}
     return {k: v for k, v in parts.items() if v is not None}, potential, sub, cfg.shaping.f_gamma(gamma)
 
@@ -166,17 +169,18 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     P, dev, a = cfg.population, torch.device(cfg.device), cfg.agent
     # several jobs in one population: each member's own γ, λ, α, ε, ρ, σ, time limit and demos
     members = Members([(j.cfg, j.cfg.population) for j in ctx.jobs]) if len(ctx.jobs) > 1 else None
-    hyper = gamma, lam, alpha, epsilon = tuple(
+    hyper = gamma, lam, alpha, epsilon, sil_weight = tuple(
         getattr(a, k) if members is None else members.value(lambda c, k=k: getattr(c.agent, k))
-        for k in ("gamma", "lam", "alpha", "epsilon"))
+        for k in ("gamma", "lam", "alpha", "epsilon", "sil_weight"))
     ctx.seed_everything()
     env = benv = make_env(cfg, ctx.seeds, members)  # benv: the batch's view of it (runners/compaction.py)
     obs_np, _ = env.reset(seed=ctx.seeds)
     n_actions = int(env.single_action_space.n)
     qfn = make_qfunction(cfg, env, n_actions, dev)
     agent = WatkinsQLambda(qfn, gamma, lam, alpha, epsilon, torch.tensor(ctx.seeds),
-                           a.trace_threshold, a.max_trace_len, a.normalize_alpha)
+                           a.trace_threshold, a.max_trace_len, a.normalize_alpha, sil_weight=sil_weight)
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, gamma, dev, members=members)
+    agent.set_sil_queue(queue)  # self-imitation from the queue (agent.sil_weight > 0; else a no-op)
     f_gamma = cfg.shaping.f_gamma(gamma)  # the γ of F (the agent's unless shaping.gamma is set)
     tally = EpisodeTally(P, dev)
     build = partial(batch_parts, cfg, env, n_actions, obs_np.shape[1], dev, ctx.seeds, members, hyper)
@@ -195,7 +199,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     def loop_state():
         return {"obs": batch.full(obs), "action": batch.full(action), "phi": None if phi is None else batch.full(phi)}
 
-    snapshot_env = isinstance(env, PopulationCartPole)  # the emulator cannot be snapshotted
+    snapshot_env = can_snapshot(env)  # the numpy envs can (CartPole, MountainCar, Acrobot); the emulator cannot
     ctx.track_module("agent", agent)
     ctx.track("env", env.get_state if snapshot_env else lambda: None, lambda s: None)
     ctx.track_module("tally", tally)

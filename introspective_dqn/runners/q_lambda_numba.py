@@ -42,15 +42,25 @@ def numba_unsupported(cfg: Config) -> str | None:
     """Why ``agent.backend=numba`` cannot run ``cfg`` (one line naming the key), or None."""
     if cfg.agent.name != "q_lambda" or cfg.qfunction.name != "tile":
         return f"agent.backend=numba covers agent=q_lambda qfunction=tile, not qfunction={cfg.qfunction.name}"
+    if getattr(cfg.agent, "sil_weight", 0.0) > 0:
+        return "agent.backend=numba has no self-imitation step; agent.sil_weight > 0 needs agent.backend=torch"
     if cfg.device != "cpu":
         return f"agent.backend=numba runs on the CPU; device={cfg.device} needs agent.backend=torch"
     if cfg.env.name != "cartpole":
         return f"agent.backend=numba covers env=cartpole; env={cfg.env.name} needs agent.backend=torch"
+    if cfg.env.reward_delay > 0:
+        return f"agent.backend=numba has no reward delay; env.reward_delay={cfg.env.reward_delay} needs agent.backend=torch"
     sh = cfg.shaping
     if sh.name != "none" and cfg.similarity.name != "raw":
         return f"agent.backend=numba covers similarity=raw; similarity={cfg.similarity.name} needs agent.backend=torch"
     if sh.name != "none" and sh.normalize != "none":
         return f"agent.backend=numba covers shaping.normalize=none; {sh.normalize} needs agent.backend=torch"
+    if sh.name == "introspective" and sh.q_floor != "none":
+        from introspective_dqn.envs import worst_return
+
+        # env_min on an env whose worst return is 0 (CartPole, +1 a step) is eq. 4 unchanged
+        if sh.q_floor != "env_min" or worst_return(cfg.env.name, cfg.agent.gamma, cfg.env.max_steps) != 0.0:
+            return f"agent.backend=numba covers shaping.q_floor=none; {sh.q_floor} needs agent.backend=torch"
     from introspective_dqn.kernels import available
 
     return available()
