@@ -202,8 +202,10 @@ class DQNConfig:
     batch_size: int = 128
     #: env frames before the first gradient step (CleanRL: 10k)
     learning_starts: int = 10_000
-    #: env frames per collector batch = per gradient step
+    #: env frames per collector batch
     train_frequency: int = 10
+    #: gradient steps per collector batch (the RL Zoo's gradient_steps; -1 there is train_frequency here)
+    gradient_steps: int = 1
     #: env frames between target-network syncs (HardUpdate); with tau < 1 a SoftUpdate every step
     target_update: int = 500
     tau: float = 1.0
@@ -236,6 +238,7 @@ class DQNConfig:
         _check(self.batch_size >= 1, f"agent.batch_size must be >= 1, got {self.batch_size}")
         _check(self.learning_starts >= 0, f"agent.learning_starts must be >= 0, got {self.learning_starts}")
         _check(self.train_frequency >= 2, f"agent.train_frequency must be >= 2, got {self.train_frequency}")
+        _check(self.gradient_steps >= 1, f"agent.gradient_steps must be >= 1, got {self.gradient_steps}")
         _check(self.target_update >= 1, f"agent.target_update must be >= 1, got {self.target_update}")
         _check(0.0 < self.tau <= 1.0, f"agent.tau must be in (0, 1], got {self.tau}")
         _check(0.0 <= self.eps_end <= self.eps_start <= 1.0,

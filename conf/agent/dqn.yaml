@@ -12,7 +12,8 @@ agent:
   buffer_size: 10000
   batch_size: 128
   learning_starts: 10000
-  train_frequency: 10     # env frames per gradient step
+  train_frequency: 10     # env frames per collector batch
+  gradient_steps: 1       # gradient steps per batch (the RL Zoo's gradient_steps)
   target_update: 500      # env frames between target syncs (tau=1: HardUpdate)
   tau: 1.0
   double_dqn: false

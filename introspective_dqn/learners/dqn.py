@@ -53,7 +53,7 @@ class DQNLearner:
             self.loss_module.make_value_estimator(ValueEstimators.TDLambda, gamma=a.gamma, lmbda=a.lmbda)
         else:
             self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
-        self.sync_every = max(1, a.target_update // a.train_frequency)  # in gradient steps
+        self.sync_every = max(1, a.target_update * getattr(a, 'gradient_steps', 1) // a.train_frequency)  # in gradient steps
         self.hard = a.tau >= 1.0
         self.updater = (HardUpdate(self.loss_module, value_network_update_interval=self.sync_every) if self.hard
                         else SoftUpdate(self.loss_module, tau=a.tau))

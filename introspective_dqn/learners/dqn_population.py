@@ -158,7 +158,7 @@ class PopulationDQNLearner:
         self._members = torch.arange(self.population, device=device)[:, None]
 
         self.optim = torch.optim.Adam(self.params.parameters(), lr=a.lr)
-        self.sync_every = max(1, a.target_update // a.train_frequency)  # in gradient steps, as DQNLearner
+        self.sync_every = max(1, a.target_update * getattr(a, 'gradient_steps', 1) // a.train_frequency)  # in gradient steps, as DQNLearner
         self.hard = a.tau >= 1.0
         self.annealing = max(1, int(a.exploration_fraction * frames))
         #: ``(obs [P, B, d], action [P, B], next_obs, terminated [P, B]) -> F [P, B]`` added to the

@@ -16,7 +16,7 @@ Read top to bottom:
   (``shaping.next_action=taken``) by :class:`~introspective_dqn.transforms.TakenShapingStream`,
   or at collection time (``greedy``), and enters the loss as ``("next", "reward") = r + F``;
   the unshaped reward stays under ``("next", "env_reward")``;
-* one gradient step per ``train_frequency`` frames once ``learning_starts`` frames are in.
+* ``gradient_steps`` gradient steps (default one) per ``train_frequency`` frames once ``learning_starts`` frames are in.
 
 With ``similarity=embedding`` the potential compares penultimate activations of a
 *snapshot* of the Q-network's trunk, copied from the online network at each target sync
@@ -152,15 +152,16 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
             loop["traj_next"] = max(loop["traj_next"], int(batch.get(("collector", "traj_ids")).max()) + 1)
             learner.rb.extend(batch.reshape(-1))
 
-            # ALGO LOGIC: one gradient step per batch once learning_starts frames are in
+            # ALGO LOGIC: gradient_steps gradient steps per batch once learning_starts frames are in
             if learner.ready(collected):
                 t0 = time.perf_counter()
-                last_loss, sample, synced = learner.update()
-                ctx.check_finite(torch.tensor([last_loss]), collected)  # never train on a diverged net
-                # the embedding snapshot follows the target network (or every refresh_every updates)
-                if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
-                    snapshot_net.load_state_dict(qnet[0].module.state_dict())
-                    similarity.refresh()
+                for _ in range(a.gradient_steps):
+                    last_loss, sample, synced = learner.update()
+                    ctx.check_finite(torch.tensor([last_loss]), collected)  # never train on a diverged net
+                    # the embedding snapshot follows the target network (or every refresh_every updates)
+                    if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
+                        snapshot_net.load_state_dict(qnet[0].module.state_dict())
+                        similarity.refresh()
                 loop["t_training"] += time.perf_counter() - t0
                 if ctx.log_due(collected):
                     last_q = learner.mean_q(sample)

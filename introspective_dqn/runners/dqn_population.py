@@ -168,14 +168,15 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
             episode.record(ctx, cfg, potential, members, batch, env_reward, dev)
             learner.extend(batch)
 
-            # ALGO LOGIC: one gradient step per member per batch once learning_starts frames are in
+            # ALGO LOGIC: gradient_steps gradient steps per member per batch once learning_starts frames are in
             if learner.ready(collected):
                 t0 = time.perf_counter()
-                last_loss, sample, synced = learner.update()
-                ctx.check_finite(last_loss, collected)  # never train on a diverged net
-                if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
-                    snapshot.update_(learner.params.data)  # the embedding follows the target network
-                    similarity.refresh()
+                for _ in range(a.gradient_steps):
+                    last_loss, sample, synced = learner.update()
+                    ctx.check_finite(last_loss, collected)  # never train on a diverged net
+                    if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
+                        snapshot.update_(learner.params.data)  # the embedding follows the target network
+                        similarity.refresh()
                 loop["t_training"] += time.perf_counter() - t0
                 if ctx.log_due(collected):
                     last_q = learner.mean_q(sample)

@@ -166,3 +166,20 @@ def test_neural_q_lambda_member_k_equals_the_one_member_run(tmp_path, cfg_factor
     for k in (0, 2):
         run_training(cfg_factory(*common, f"seed={4 + k}", "population=1"), str(tmp_path / f"one{k}"))
         assert rows(tmp_path / "pop", member=k) == rows(tmp_path / f"one{k}"), f"member {k}"
+
+
+def test_gradient_steps_run_that_many_updates_a_batch_and_sync_the_target_by_frames(tmp_path, cfg_factory):
+    # the RL Zoo's schedule: train_frequency frames, then gradient_steps updates; the target sync
+    # stays every target_update frames (here 100 frames = 4 batches of 25 frames = 8 updates)
+    from introspective_dqn.learners.dqn_population import PopulationDQNLearner
+    from introspective_dqn.qfunctions.mlp import MLPQ
+
+    cfg = cfg_factory(*FAST, "shaping=none", "seed=3", "population=2", "agent.train_frequency=25",
+                      "agent.gradient_steps=2")
+    summary = run_training(cfg, str(tmp_path / "g2"))
+    assert summary["n_updates"] == 2 * ((1200 - 300) // 25 + 1)
+    learner = PopulationDQNLearner(cfg.agent, [MLPQ(4, 2, [8]) for _ in range(2)], 2, frames=1200, seeds=[3, 4])
+    assert learner.sync_every == 8
+    one = cfg_factory(*FAST, "shaping=none", "seed=3", "population=2", "agent.train_frequency=25")
+    assert run_training(one, str(tmp_path / "g1"))["n_updates"] == (1200 - 300) // 25 + 1
+    assert rows(tmp_path / "g2") != rows(tmp_path / "g1")  # the extra updates change what is learned
