@@ -331,8 +331,14 @@ class ShapingConfig:
     #: (−1 a step) eq. 4's max goes to far entries, where g·q ≈ 0; a floor keeps the best states
     #: attractive (docs/deviations.md, "Negative returns")
     q_floor: str = "none"
+    #: what a time-limited (truncated) episode offers the queue: offer (eq. 3 on its steps, as for any
+    #: episode) | drop (only episodes that terminate are offered). On a −1-a-step task the cut hides
+    #: the rest of the episode, so the last steps of a failed episode get q ≈ −1, the best in the
+    #: queue (docs/deviations.md, "Truncated episodes in the queue"). Also the self-imitation queue's
+    truncated: str = "offer"
 
     def __post_init__(self):
+        _check(self.truncated in ("offer", "drop"), f"shaping.truncated must be offer|drop, got {self.truncated}")
         _check(self.q_floor in ("none", "queue_min", "env_min"),
                f"shaping.q_floor must be none|queue_min|env_min, got {self.q_floor}")
         _check(self.gamma is None or 0.0 <= self.gamma <= 1.0, f"shaping.gamma must be in [0, 1] or null, got {self.gamma}")

@@ -182,6 +182,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, gamma, dev, members=members)
     agent.set_sil_queue(queue)  # self-imitation from the queue (agent.sil_weight > 0; else a no-op)
     f_gamma = cfg.shaping.f_gamma(gamma)  # the γ of F (the agent's unless shaping.gamma is set)
+    drop_truncated = cfg.shaping.truncated == "drop"  # eq. 3 only on episodes that terminate
     tally = EpisodeTally(P, dev)
     build = partial(batch_parts, cfg, env, n_actions, obs_np.shape[1], dev, ctx.seeds, members, hyper)
     batch = LiveBatch(P, {k: v for k, v in (("agent", agent), ("tally", tally), ("queue", queue),
@@ -273,6 +274,8 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 if recorder is not None:
                     if restart is not None:  # a half episode never enters the queue
                         recorder.reset(members=restart)
+                    if drop_truncated:  # shaping.truncated=drop: only terminated episodes have a return
+                        recorder.reset(members=torch.from_numpy(trunc_np & ~term_np).to(dev))
                     recorder.end_rows(rows)  # ALGO LOGIC: Alg. 1 lines 18-22, eq. 3 and FILTER
                 rho_of(potential, members)
                 tally.clear(done, finished, t)

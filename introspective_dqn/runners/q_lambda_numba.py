@@ -61,6 +61,8 @@ def numba_unsupported(cfg: Config) -> str | None:
         # env_min on an env whose worst return is 0 (CartPole, +1 a step) is eq. 4 unchanged
         if sh.q_floor != "env_min" or worst_return(cfg.env.name, cfg.agent.gamma, cfg.env.max_steps) != 0.0:
             return f"agent.backend=numba covers shaping.q_floor=none; {sh.q_floor} needs agent.backend=torch"
+    if sh.truncated != "offer":
+        return f"agent.backend=numba covers shaping.truncated=offer; {sh.truncated} needs agent.backend=torch"
     from introspective_dqn.kernels import available
 
     return available()
