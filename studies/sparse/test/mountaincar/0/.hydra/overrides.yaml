@@ -1,0 +1,14 @@
+- shaping=none
+- logging.tensorboard=False
+- logging.progress=False
+- train.checkpoint_every=20000
+- +experiment=mountaincar_tile
+- shaping.truncated=drop
+- population=30
+- seed=0
+- train.episodes=500
+- shaping.mode=nearest
+- shaping.q_floor=none
+- shaping.rho=0.2
+- similarity.sigma=[0.18,0.014]
+- agent.sil_weight=0
