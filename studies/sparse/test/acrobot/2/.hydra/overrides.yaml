@@ -1,0 +1,14 @@
+- shaping=introspective
+- logging.tensorboard=False
+- logging.progress=False
+- train.checkpoint_every=20000
+- +experiment=acrobot_tile
+- shaping.truncated=drop
+- population=30
+- seed=0
+- train.episodes=500
+- shaping.mode=nearest
+- shaping.q_floor=none
+- shaping.rho=0.2
+- similarity.sigma=[0.2,0.2,0.2,0.2,2.5132741228718345,5.654866776461628]
+- agent.sil_weight=0
