@@ -1,0 +1,6 @@
+- +experiment=dqn_mountaincar
+- shaping=none
+- population=5
+- seed=1000
+- train.checkpoint_every=20000
+- logging.tensorboard=false
