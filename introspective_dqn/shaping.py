@@ -232,12 +232,15 @@ class IntrospectionRecorder(nn.Module):
         self.length.add_(count)
 
     @torch.no_grad()
-    def record_batch(self, obs: Tensor, action: Tensor, reward: Tensor, done: Tensor) -> None:
+    def record_batch(self, obs: Tensor, action: Tensor, reward: Tensor, done: Tensor,
+                     cut: Tensor | None = None) -> None:
         """Record a ``[P, T]`` batch of steps (``obs [P, T, d]``, ``action``, ``reward``, ``done [P, T]``
         bool, time last) whose episodes may end inside it: each member's steps up to its k-th end
         are recorded and its episode offered to the queue before its later steps (the recording of
-        :class:`~introspective_dqn.transforms.BatchIntrospectiveShaping`, without Φ).  The Python
-        loop runs over the batch's episode ends (rounds), never over steps or members."""
+        :class:`~introspective_dqn.transforms.BatchIntrospectiveShaping`, without Φ).  ``cut [P, T]``:
+        the ends that are time limits, whose episodes are cleared instead of offered
+        (``shaping.truncated=drop``).  The Python loop runs over the batch's episode ends (rounds),
+        never over steps or members."""
         done = done.to(self.length.device)
         seg = torch.cumsum(done, 1) - done.long()  # episode ends before step t, per member
         n_rounds = int(seg[:, -1].max()) + 1
@@ -245,6 +248,10 @@ class IntrospectionRecorder(nn.Module):
             in_k = seg == k
             self.record_steps(obs, action, reward, in_k)  # Alg. 1 line 14
             ends = (in_k & done).any(1)
+            if cut is not None:
+                dropped = (in_k & cut.to(in_k.device)).any(1)
+                if bool(dropped.any()):
+                    self.reset(members=dropped)
             if bool(ends.any()):
                 self.end_episodes(ends)  # Alg. 1 lines 18-22
 

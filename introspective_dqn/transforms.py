@@ -875,7 +875,14 @@ class BatchIntrospectiveShaping(_ShapingBase):
     never sees the env's resets: the recorder must start empty (a fresh instance, or
     ``recorder.reset()``) when a new collector starts, and the collector must not reset
     mid-episode (``reset_at_each_iter=False``, the default).
+
+    :attr:`drop_truncated` (``shaping.truncated=drop``): a time-limited (truncated, not terminated)
+    episode is not offered to the queue, only cleared; on a −1-a-step task its last steps would
+    get q ≈ −1 (docs/deviations.md, "Truncated episodes in the queue").
     """
+
+    #: offer the queue only episodes that terminate (``shaping.truncated=drop``)
+    drop_truncated: bool = False
 
     @torch.no_grad()
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -953,6 +960,10 @@ class BatchIntrospectiveShaping(_ShapingBase):
             if self.recorder is not None:
                 self.recorder.record_steps(obs, act, rew, in_k)  # Alg. 1 line 14
                 ends = (in_k & done).any(1)
+                if self.drop_truncated:  # a cut episode is cleared, never offered
+                    cut = (in_k & trunc).any(1)
+                    if bool(cut.any()):
+                        self.recorder.reset(members=cut)
                 if k < n_rounds - 1 or bool(ends.any()):
                     self.recorder.end_episodes(ends)  # Alg. 1 lines 18-22
         out = (*shape, 1)

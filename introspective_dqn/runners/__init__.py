@@ -71,9 +71,10 @@ def run_training(cfg: Config, out_dir: str, stop_after: int | None = None, jobs=
     if cfg.shaping.shape_at != "collection" and not stacked_dqn(cfg):
         raise ConfigError("shaping.shape_at=sample needs agent=dqn agent.learner=stacked (a replay buffer)")
     _check_sil(cfg)
-    if cfg.shaping.truncated != "offer" and not (cfg.agent.name == "q_lambda" and cfg.qfunction.name == "tile"):
-        raise ConfigError(f"shaping.truncated={cfg.shaping.truncated} is implemented for the tile Q(λ) loop "
-                          f"(agent=q_lambda qfunction=tile), not agent={cfg.agent.name} qfunction={cfg.qfunction.name}")
+    if cfg.shaping.truncated != "offer" and not (
+            (cfg.agent.name == "q_lambda" and cfg.qfunction.name == "tile") or stacked_dqn(cfg)):
+        raise ConfigError(f"shaping.truncated={cfg.shaping.truncated} is implemented for the tile Q(λ) loop and the "
+                          f"stacked DQN (agent.learner=stacked), not agent={cfg.agent.name} qfunction={cfg.qfunction.name}")
     if jobs is not None:
         if not is_batchable(cfg):
             raise ConfigError(f"agent={cfg.agent.name} qfunction={cfg.qfunction.name} runs one job per population")

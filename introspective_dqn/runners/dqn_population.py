@@ -111,6 +111,7 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     if potential is not None:
         shaper = BatchIntrospectiveShaping(potential, recorder, f_gamma, n_actions, sh.next_action,
                                            q_fn=lambda obs: learner.q_values(learner.params.data, obs))
+        shaper.drop_truncated = sh.truncated == "drop"
         if sh.next_action == "taken":
             stream = TakenShapingStream(f_gamma)
     if sh.shape_at == "sample" and potential is not None:
@@ -152,7 +153,7 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
             t0 = time.perf_counter()
             batch = next(it)  # ENV STEP: train_frequency frames of every member, through the shaping
             if shaper is None and recorder is not None:  # a queue without Φ (self-imitation's): fed here
-                record_batch(recorder, batch)
+                record_batch(recorder, batch, drop_truncated=sh.truncated == "drop")
             loop["t_sampling"] += time.perf_counter() - t0
             before = loop["collected"]
             loop["collected"] = collected = before + batch.shape[-1]
@@ -197,16 +198,18 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
         "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0})
 
 
-def record_batch(recorder, batch) -> None:
+def record_batch(recorder, batch, drop_truncated: bool = False) -> None:
     """Alg. 1 lines 14, 18–22 on a collector batch ``[P, T]`` without a potential: its steps into
-    the members' episodes, the finished episodes into their queues."""
+    the members' episodes, the finished episodes into their queues (``drop_truncated``: the
+    time-limited ones cleared instead)."""
     P, T = batch.shape
     act = batch.get("action")
     act = act.reshape(P, T, -1).argmax(-1) if act.dim() > 2 else act.reshape(P, T)
     nxt = batch.get("next")
-    done = (nxt.get("terminated") | nxt.get("truncated")).reshape(P, T)
+    term, trunc = nxt.get("terminated").reshape(P, T), nxt.get("truncated").reshape(P, T)
     recorder.record_batch(batch.get("observation").reshape(P, T, -1).float(), act.long(),
-                          nxt.get("reward").reshape(P, T).float(), done)
+                          nxt.get("reward").reshape(P, T).float(), term | trunc,
+                          cut=(trunc & ~term) if drop_truncated else None)
 
 
 class MemberEpisodeSums:

@@ -41,12 +41,23 @@ def test_drop_keeps_the_episodes_that_terminate(tmp_path, cfg_factory):
     assert (q["size"] > 0).all()
 
 
-def test_truncated_is_a_tile_loop_key_and_not_compiled(cfg_factory, tmp_path):
+@pytest.mark.parametrize("shaping", [["shaping=none", "agent.sil_weight=0.1"], ["shaping=introspective"]],
+                         ids=["sil_queue", "introspective"])
+def test_the_stacked_dqn_drops_truncated_episodes_too(tmp_path, cfg_factory, shaping):
+    dqn = ["agent=dqn", "qfunction=mlp", "agent.learner=stacked", "env=mountaincar", "env.max_steps=20",
+           "population=2", "train.frames=200", "agent.learning_starts=50", "agent.batch_size=16",
+           "logging.tensorboard=false", "logging.progress=false", *shaping]
+    for mode, size in (("offer", [200, 200]), ("drop", [0, 0])):
+        run_training(cfg_factory(*dqn, f"shaping.truncated={mode}"), str(tmp_path / mode))
+        assert load_checkpoint(str(tmp_path / mode))["parts"]["shaping"]["queue"]["size"].tolist() == size, mode
+
+
+def test_truncated_is_not_compiled_and_needs_a_loop_that_has_it(cfg_factory, tmp_path):
     why = numba_unsupported(cfg_factory("env=cartpole", "shaping=introspective", "shaping.truncated=drop"))
     assert why is not None and "shaping.truncated" in why
-    with pytest.raises(ConfigError, match="shaping.truncated=drop"):
-        run_training(cfg_factory("agent=dqn", "qfunction=mlp", "shaping=introspective", "shaping.truncated=drop",
-                                 "train.frames=50", "logging.tensorboard=false", "logging.progress=false"),
-                     str(tmp_path / "dqn"))
+    with pytest.raises(ConfigError, match="shaping.truncated=drop"):  # the one-member TorchRL DQN learner
+        run_training(cfg_factory("agent=dqn", "qfunction=mlp", "agent.learner=torchrl", "shaping=introspective",
+                                 "shaping.truncated=drop", "train.frames=50", "logging.tensorboard=false",
+                                 "logging.progress=false"), str(tmp_path / "dqn"))
     with pytest.raises(ConfigError, match="shaping.truncated must be offer|drop"):
         cfg_factory("shaping.truncated=bootstrap")
