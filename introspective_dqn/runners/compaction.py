@@ -2,7 +2,7 @@
 
 Run bookkeeping, not a paper concept (Algorithm 1 is unchanged for every member).  A population
 runs until its slowest member has finished ``train.episodes``; the members that have finished
-*retire* (runners/q_lambda.py) and their steps are skipped, but a batched step over P rows costs
+*retire* (:class:`Retirement`) and their steps are skipped, but a batched step over P rows costs
 about as much with one live row as with P.  So when at most half of the batch's rows are still
 live, the runner rebuilds its per-member parts (learner, weight table, queue, recorder, potential,
 tallies) for the live members only and carries their state over row by row: a study's step work
@@ -25,10 +25,15 @@ emulator is parked by envs/retire.py).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 import torch
 
-__all__ = ["LiveBatch", "LiveEnv", "put_rows", "take_rows"]
+from introspective_dqn.envs.retire import retire_members
+
+__all__ = ["LiveBatch", "LiveEnv", "Retirement", "Shrunk", "shrink", "put_rows", "take_rows"]
 
 
 def _rows_of(x, rows: np.ndarray):
@@ -165,3 +170,78 @@ class LiveBatch:
             part.load_state_dict(state)
         self.parts, self.live = fresh, self.live[keep]
         self._rows = torch.as_tensor(self.live)
+
+
+class Retirement:
+    """The members past ``train.episodes``, who retire (module docstring): ``mask [P]`` (numpy, over the whole
+    population), and for the batch's rows (``live``, all members until the batch shrinks):
+    ``rows`` (numpy) and as tensors ``tensor`` (their steps are skipped) and ``active`` (the
+    others), both None while no row of the batch has retired.  Their envs are parked
+    (:func:`~introspective_dqn.envs.retire.retire_members`), those of a resumed run's retired
+    members at once."""
+
+    def __init__(self, env, episodes, device: torch.device):  # episodes: the harness's EpisodeLog
+        self.env, self.episodes, self.device = env, episodes, device
+        self.mask = np.zeros(episodes.P, dtype=bool)
+        self.live = np.arange(episodes.P)
+        self.tensor = self.active = None
+        self.update(np.arange(episodes.P))
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.mask[self.live]
+
+    def update(self, finished: np.ndarray) -> bool:
+        """Retire the ``finished`` members that have now ended their last episode; True if any did."""
+        if self.episodes.n_episodes is None:
+            return False
+        newly = np.zeros_like(self.mask)
+        newly[finished[self.episodes.count[finished] >= self.episodes.n_episodes]] = True
+        newly &= ~self.mask
+        if not newly.any():
+            return False
+        self.mask |= newly
+        retire_members(self.env, self.mask, newly)
+        self.follow(self.live)
+        return True
+
+    def follow(self, live: np.ndarray) -> None:
+        """The batch's rows are now the members ``live``."""
+        self.live = live
+        rows = self.rows
+        self.tensor = torch.from_numpy(rows.copy()).to(self.device) if rows.any() else None
+        self.active = None if self.tensor is None else ~self.tensor
+
+
+@dataclass
+class Shrunk:
+    """What the loop continues with after :func:`shrink`: the rebuilt parts and the live rows of its
+    per-step tensors."""
+
+    agent: Any
+    potential: Any
+    recorder: Any
+    tally: Any
+    members: Any
+    f_gamma: Any
+    env: LiveEnv
+    obs: torch.Tensor
+    idx: torch.Tensor
+    action: torch.Tensor
+    phi: torch.Tensor | None
+
+
+def shrink(batch: LiveBatch, retired: Retirement, env, build, loop: tuple, rho_of) -> Shrunk:
+    """The batch rebuilt for its rows still training: ``build(rows)`` gives fresh parts for those
+    members (the loop's own builder, e.g. runners/q_lambda.py's ``batch_parts``), their state moves
+    over row by row, and ``loop`` (``obs, action, phi``) keeps the live rows."""
+    keep = np.flatnonzero(~retired.rows)
+    parts, potential, members, f_gamma = build(batch.live[keep])
+    batch.shrink(keep, parts)
+    retired.follow(batch.live)
+    pick = torch.as_tensor(keep)
+    obs, action, phi = (None if x is None else x.index_select(0, pick.to(x.device)) for x in loop)
+    rho_of(potential, members)
+    agent = parts["agent"]
+    return Shrunk(agent, potential, parts.get("recorder"), parts["tally"], members, f_gamma,
+                  LiveEnv(env, batch.live), obs, agent.qfn.features(obs), action, phi)

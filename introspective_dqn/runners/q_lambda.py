@@ -21,7 +21,7 @@ recorded, no rows), and the run stops with its slowest member.  When at most hal
 rows are still training, the batch is rebuilt for those members alone (runners/compaction.py,
 ``train.compact``), so the tensor ops follow the members still training; the rows are the same
 as with every row kept.  A Mario resume restarts every emulator and parks the retired ones again
-at once (:class:`Retirement`).
+at once (:class:`~introspective_dqn.runners.compaction.Retirement`).
 
 The whole run is under ``torch.inference_mode()`` (the tile path has no autograd): its eager ops
 skip autograd's version-counter bookkeeping, which made the loop 1.09–1.17× faster at P = 32
@@ -42,7 +42,6 @@ import torch
 
 from introspective_dqn.config import Config
 from introspective_dqn.envs.delay import can_snapshot
-from introspective_dqn.envs.retire import retire_members
 from introspective_dqn.factories import (
     Members,
     make_env,
@@ -53,52 +52,11 @@ from introspective_dqn.factories import (
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.potential import phi_at
 from introspective_dqn.rng import Purpose
-from introspective_dqn.runners.compaction import LiveBatch, LiveEnv
-from introspective_dqn.runners.harness import EpisodeLog, EpisodeTally, Job, RunContext
+from introspective_dqn.runners.compaction import LiveBatch, Retirement, shrink
+from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
 from introspective_dqn.shaping import shape_step
 
-__all__ = ["Retirement", "batch_parts", "resume", "shrink", "train_q_lambda"]
-
-
-class Retirement:
-    """The members past ``train.episodes`` (module docstring): ``mask [P]`` (numpy, over the whole
-    population), and for the batch's rows (``live``, all members until the batch shrinks):
-    ``rows`` (numpy) and as tensors ``tensor`` (their steps are skipped) and ``active`` (the
-    others), both None while no row of the batch has retired.  Their envs are parked
-    (:func:`~introspective_dqn.envs.retire.retire_members`), those of a resumed run's retired
-    members at once."""
-
-    def __init__(self, env, episodes: EpisodeLog, device: torch.device):
-        self.env, self.episodes, self.device = env, episodes, device
-        self.mask = np.zeros(episodes.P, dtype=bool)
-        self.live = np.arange(episodes.P)
-        self.tensor = self.active = None
-        self.update(np.arange(episodes.P))
-
-    @property
-    def rows(self) -> np.ndarray:
-        return self.mask[self.live]
-
-    def update(self, finished: np.ndarray) -> bool:
-        """Retire the ``finished`` members that have now ended their last episode; True if any did."""
-        if self.episodes.n_episodes is None:
-            return False
-        newly = np.zeros_like(self.mask)
-        newly[finished[self.episodes.count[finished] >= self.episodes.n_episodes]] = True
-        newly &= ~self.mask
-        if not newly.any():
-            return False
-        self.mask |= newly
-        retire_members(self.env, self.mask, newly)
-        self.follow(self.live)
-        return True
-
-    def follow(self, live: np.ndarray) -> None:
-        """The batch's rows are now the members ``live``."""
-        self.live = live
-        rows = self.rows
-        self.tensor = torch.from_numpy(rows.copy()).to(self.device) if rows.any() else None
-        self.active = None if self.tensor is None else ~self.tensor
+__all__ = ["batch_parts", "resume", "train_q_lambda"]
 
 
 def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.device, seeds: list[int],
@@ -119,21 +77,6 @@ def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.devic
     agent.set_sil_queue(queue)  # self-imitation from the queue (agent.sil_weight > 0; else a no-op)
     parts = {"agent": agent, "tally": EpisodeTally(len(rows), dev), "queue": queue, "recorder": recorder}
     return {k: v for k, v in parts.items() if v is not None}, potential, sub, cfg.shaping.f_gamma(gamma)
-
-
-def shrink(batch: LiveBatch, retired: Retirement, env, build, loop: tuple, rho_of) -> tuple:
-    """The batch rebuilt for its rows still training; returns the loop's new ``(agent, potential,
-    recorder, tally, members, f_gamma, env view, obs, idx, action, phi)``."""
-    keep = np.flatnonzero(~retired.rows)
-    parts, potential, members, f_gamma = build(batch.live[keep])
-    batch.shrink(keep, parts)
-    retired.follow(batch.live)
-    pick = torch.as_tensor(keep)
-    obs, action, phi = (None if x is None else x.index_select(0, pick.to(x.device)) for x in loop)
-    rho_of(potential, members)
-    agent = parts["agent"]
-    return (agent, potential, parts.get("recorder"), parts["tally"], members, f_gamma,
-            LiveEnv(env, batch.live), obs, agent.qfn.features(obs), action, phi)
 
 
 def resume(ctx: RunContext, env, agent, tally, recorder, potential, snapshot_env: bool, dev) -> tuple:
@@ -182,7 +125,6 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     potential, queue, recorder = make_shaping(cfg, obs_np.shape[1], n_actions, gamma, dev, members=members)
     agent.set_sil_queue(queue)  # self-imitation from the queue (agent.sil_weight > 0; else a no-op)
     f_gamma = cfg.shaping.f_gamma(gamma)  # the γ of F (the agent's unless shaping.gamma is set)
-    drop_truncated = cfg.shaping.truncated == "drop"  # eq. 3 only on episodes that terminate
     tally = EpisodeTally(P, dev)
     build = partial(batch_parts, cfg, env, n_actions, obs_np.shape[1], dev, ctx.seeds, members, hyper)
     batch = LiveBatch(P, {k: v for k, v in (("agent", agent), ("tally", tally), ("queue", queue),
@@ -223,8 +165,9 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     with ctx.running(*ctx.progress(agent.t), f"Q(λ) P={P}"):
         while True:
             if due:  # at most half of the rows still train: rebuild the batch for them alone
-                (agent, potential, recorder, tally, members, f_gamma, benv, obs, idx, action,
-                 phi) = shrink(batch, retired, env, build, (obs, action, phi), rho_of)
+                s = shrink(batch, retired, env, build, (obs, action, phi), rho_of)  # a Shrunk
+                agent, potential, recorder, tally, members = s.agent, s.potential, s.recorder, s.tally, s.members
+                f_gamma, benv, obs, idx, action, phi = s.f_gamma, s.env, s.obs, s.idx, s.action, s.phi
                 due = False
             # ENV STEP: Alg. 1 lines 10-11
             next_np, rew_np, term_np, trunc_np, info = benv.step(action.cpu().numpy())
@@ -274,7 +217,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 if recorder is not None:
                     if restart is not None:  # a half episode never enters the queue
                         recorder.reset(members=restart)
-                    if drop_truncated:  # shaping.truncated=drop: only terminated episodes have a return
+                    if cfg.shaping.truncated == "drop":  # eq. 3 only on the episodes that terminate
                         recorder.reset(members=torch.from_numpy(trunc_np & ~term_np).to(dev))
                     recorder.end_rows(rows)  # ALGO LOGIC: Alg. 1 lines 18-22, eq. 3 and FILTER
                 rho_of(potential, members)

@@ -36,7 +36,7 @@ def shrinks(monkeypatch):
 
     def spying(batch, *args, **kwargs):
         out = real(batch, *args, **kwargs)
-        seen.append((len(batch.live), out[0].t))
+        seen.append((len(batch.live), out.agent.t))
         return out
 
     monkeypatch.setattr(runner, "shrink", spying)
