@@ -34,8 +34,14 @@ from typing import Any
 
 import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
+
+from introspective_dqn.envs.members import (
+    episode_limits,
+    generator_states,
+    generators_from,
+    member_generators,
+)
 
 #: Bounds the tile coder maps onto its grid (values outside are clipped).
 #: x and theta are the termination thresholds (2.4 m, 12 degrees); the
@@ -61,19 +67,7 @@ class PopulationCartPole(CartPoleVectorEnv):
     metadata = {**CartPoleVectorEnv.metadata, "autoreset_mode": AutoresetMode.DISABLED}
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | Any = 500, **kwargs: Any):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        limit = np.asarray(max_episode_steps)
-        if limit.ndim > 1 or (limit.ndim == 1 and limit.shape != (num_envs,)) or limit.dtype.kind not in "iu":
-            raise ValueError(
-                f"max_episode_steps must be an int or {num_envs} ints (one per member), got {max_episode_steps!r}"
-            )
-        if (limit < 1).any():
-            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-        if limit.ndim == 0 or (limit == limit.flat[0]).all():
-            max_episode_steps = int(limit.flat[0])  # one limit: the scalar comparison, as ever
-        else:
-            max_episode_steps = limit.astype(np.int64)  # the parent's steps >= limit, member by member
+        max_episode_steps = episode_limits(num_envs, max_episode_steps)  # the parent's steps >= limit
         super().__init__(num_envs=num_envs, max_episode_steps=max_episode_steps, **kwargs)
         self.autoreset_mode = AutoresetMode.DISABLED  # what TorchRL's GymWrapper reads of a vector env
         self._member_rngs: list[np.random.Generator] | None = None
@@ -89,13 +83,10 @@ class PopulationCartPole(CartPoleVectorEnv):
         options = options or {}
         mask = options.get("reset_mask")
         if seed is not None:
-            seeds = [seed + k for k in range(self.num_envs)] if np.isscalar(seed) else list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} members")
-            self._member_rngs = [seeding.np_random(int(s))[0] for s in seeds]
+            self._member_rngs = member_generators(seed, self.num_envs)
             mask = None
         if self._member_rngs is None:
-            self._member_rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+            self._member_rngs = member_generators(None, self.num_envs)
         if mask is None:
             mask = np.ones(self.num_envs, dtype=bool)
             self.state = np.zeros((4, self.num_envs))
@@ -145,16 +136,11 @@ class PopulationCartPole(CartPoleVectorEnv):
         return {
             "state": self.state.copy(),
             "steps": self.steps.copy(),
-            "rngs": [g.bit_generator.state for g in (self._member_rngs or [])],
+            "rngs": generator_states(self._member_rngs),
         }
 
     def set_state(self, snapshot: dict[str, Any]) -> None:
         self.state = np.array(snapshot["state"], dtype=np.float64)
         self.steps = np.array(snapshot["steps"], dtype=np.int32)
-        rngs = []
-        for st in snapshot["rngs"]:
-            g = seeding.np_random(0)[0]
-            g.bit_generator.state = st
-            rngs.append(g)
-        self._member_rngs = rngs
+        self._member_rngs = generators_from(snapshot["rngs"])
         self.prev_done[:] = False

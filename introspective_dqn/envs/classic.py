@@ -32,12 +32,17 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.envs.delay import with_reward_delay
+from introspective_dqn.envs.members import (
+    episode_limits,
+    generator_states,
+    generators_from,
+    member_generators,
+)
 
 __all__ = ["PopulationMountainCar", "PopulationAcrobot", "PopulationClassicEnv", "POPULATION_ENVS",
            "make_population_env", "MOUNTAINCAR_TILE_BOUNDS",
@@ -70,17 +75,7 @@ class PopulationClassicEnv(VectorEnv):
     state_dim: int = 0
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | Any = 200):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        limit = np.asarray(max_episode_steps)
-        if limit.ndim > 1 or (limit.ndim == 1 and limit.shape != (num_envs,)) or limit.dtype.kind not in "iu":
-            raise ValueError(
-                f"max_episode_steps must be an int or {num_envs} ints (one per member), got {max_episode_steps!r}"
-            )
-        if (limit < 1).any():
-            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-        self.max_episode_steps = (int(limit.flat[0]) if limit.ndim == 0 or (limit == limit.flat[0]).all()
-                                  else limit.astype(np.int64))
+        self.max_episode_steps = episode_limits(num_envs, max_episode_steps)
         self.num_envs = num_envs
         self.render_mode = None
         self.autoreset_mode = AutoresetMode.DISABLED  # what TorchRL's GymWrapper reads of a vector env
@@ -98,13 +93,10 @@ class PopulationClassicEnv(VectorEnv):
         options = options or {}
         mask = options.get("reset_mask")
         if seed is not None:
-            seeds = [seed + k for k in range(self.num_envs)] if np.isscalar(seed) else list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} members")
-            self._member_rngs = [seeding.np_random(int(s))[0] for s in seeds]
+            self._member_rngs = member_generators(seed, self.num_envs)
             mask = None
         if self._member_rngs is None:
-            self._member_rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+            self._member_rngs = member_generators(None, self.num_envs)
         mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         if mask.shape != (self.num_envs,):
             raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
@@ -129,18 +121,13 @@ class PopulationClassicEnv(VectorEnv):
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit for bit (dynamics, observations, step counts, RNGs)."""
         return {"state": self.state.copy(), "obs": self._obs.copy(), "steps": self.steps.copy(),
-                "rngs": [g.bit_generator.state for g in (self._member_rngs or [])]}
+                "rngs": generator_states(self._member_rngs)}
 
     def set_state(self, snapshot: dict[str, Any]) -> None:
         self.state = np.array(snapshot["state"], dtype=np.float64)
         self._obs = np.array(snapshot["obs"], dtype=np.float32)
         self.steps = np.array(snapshot["steps"], dtype=np.int32)
-        rngs = []
-        for st in snapshot["rngs"]:
-            g = seeding.np_random(0)[0]
-            g.bit_generator.state = st
-            rngs.append(g)
-        self._member_rngs = rngs or None
+        self._member_rngs = generators_from(snapshot["rngs"]) or None
 
     # -------------------------------------------------------- per-env parts
     def _draw_start(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
