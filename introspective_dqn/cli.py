@@ -61,8 +61,10 @@ def _run(dcfg: DictConfig) -> dict:
 def _one_line(e: BaseException) -> str:
     from omegaconf.errors import OmegaConfBaseException
 
-    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     cause = e.__cause__
+    if isinstance(cause, (ConfigError, UserError)):  # e.g. a launcher setting, wrapped by Hydra's instantiate
+        return _one_line(cause)
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     if isinstance(cause, OmegaConfBaseException):
         cmsg = str(cause).strip().splitlines()[0]
         key = getattr(cause, "full_key", None)

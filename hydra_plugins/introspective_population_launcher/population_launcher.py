@@ -2,8 +2,11 @@
 
 A study is conditions × seeds.  The basic and joblib launchers run one process per job; this
 launcher groups the jobs that can share one batch of tensor ops and trains each group as one
-population (:class:`introspective_dqn.runners.harness.RunContext` with ``jobs=``), in
-``hydra.launcher.n_workers`` processes (default: the number of cores).
+population (:class:`introspective_dqn.runners.harness.RunContext` with ``jobs=``) on an engine
+(:mod:`introspective_dqn.engines`): ``hydra.launcher.engine=local`` (default; a process pool of
+``hydra.launcher.n_workers`` processes, default the number of cores), ``ray`` (one Ray task per
+group; ``hydra.launcher.ray.init.address``, ``hydra.launcher.ray.remote.num_cpus``) or
+``submitit`` (one SLURM array job per group; ``hydra.launcher.submitit.*``).
 
 * **What batches.** Jobs of the tile Q(λ) loop whose configs are equal but for the
   :data:`BATCHED_KEYS`: ``seed`` and ``population`` (their members join the batch, job j's member k
@@ -19,7 +22,7 @@ population (:class:`introspective_dqn.runners.harness.RunContext` with ``jobs=``
   indices and seeds), TensorBoard run and summary; ``introspective_dqn.analyze`` reads them
   unchanged.  Each job's rows equal its basic-launcher run's (tested).
 * **Checkpoints.** A group's checkpoint is ``<sweep dir>/.population/<jobs>/checkpoint.pt``;
-  rerunning the same multirun resumes every group from it.
+  rerunning the same multirun resumes every group from it, under any engine.
 * **Failures.** A group that fails marks its jobs failed; the other groups finish, and Hydra
   reports the failures job by job at the end.
 """
@@ -29,11 +32,6 @@ population (:class:`introspective_dqn.runners.harness.RunContext` with ``jobs=``
 import copy
 import dataclasses
 import logging
-import multiprocessing
-import os
-import signal
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -64,12 +62,47 @@ DQN_BATCHED_KEYS = ("seed", "population", "shaping.rho", "shaping.rho_end", "sha
 
 
 @dataclasses.dataclass
+class RayConf:
+    #: keyword arguments of ray.init: address=auto or host:port joins a running cluster, null starts one here
+    init: dict[str, Any] = dataclasses.field(default_factory=lambda: {"address": None})
+    #: keyword arguments of ray.remote for each group's task (max_retries: retries of a group lost with its node)
+    remote: dict[str, Any] = dataclasses.field(default_factory=lambda: {"num_cpus": 1, "max_retries": 3})
+
+
+@dataclasses.dataclass
+class SubmititConf:
+    #: slurm, local (the jobs as processes on this machine) or null (slurm where sbatch exists)
+    cluster: str | None = None
+    #: the job files and logs (%j: the job id)
+    folder: str = "${hydra.sweep.dir}/.submitit/%j"
+    timeout_min: int = 1440
+    cpus_per_task: int = 1
+    mem_gb: float | None = None
+    partition: str | None = None
+    #: groups running at once (SLURM's array %)
+    array_parallelism: int = 256
+    #: requeues after a timeout (a preemption does not count)
+    max_num_timeout: int = 3
+    #: seconds before the time limit at which SLURM sends the preemption warning (USR2)
+    signal_delay_s: int = 120
+    additional_parameters: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: shell lines run before each job (module load, source venv)
+    setup: list[str] = dataclasses.field(default_factory=list)
+    #: seconds between the launcher's looks at its jobs
+    poll_s: float = 1.0
+
+
+@dataclasses.dataclass
 class PopulationLauncherConf:
     _target_: str = "hydra_plugins.introspective_population_launcher.population_launcher.PopulationLauncher"
-    #: processes that train groups at once (None: the number of cores)
+    #: where the groups train: local (a process pool here), ray (tasks on a Ray cluster), submitit (SLURM jobs)
+    engine: str = "local"
+    #: local engine: processes that train groups at once (None: the number of cores)
     n_workers: int | None = None
     #: hydra-joblib-launcher's name for n_workers, accepted so that joblib commands keep working
     n_jobs: int | None = None
+    ray: RayConf = dataclasses.field(default_factory=RayConf)
+    submitit: SubmititConf = dataclasses.field(default_factory=SubmititConf)
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf,
@@ -109,44 +142,17 @@ def split_by_demos(members: list[int], demos: dict[int, str | None]) -> list[lis
     return [[i for i in members if demos.get(i) == f or (demos.get(i) is None and f == files[0])] for f in files]
 
 
-def _train(jobs: list[tuple[Any, str]], group_dir: str | None) -> list[dict]:
-    """Train one group (in a worker process): its jobs' summaries, in order."""
-    from introspective_dqn.runners.harness import defer_stop_signals
-
-    defer_stop_signals()  # a signal during the start-up stops the run at its first step
-    from introspective_dqn.runners import run_training
-    from introspective_dqn.runners.harness import Job, population_config
-
-    if group_dir is None:
-        (cfg, out_dir), = jobs
-        return [run_training(cfg, out_dir)]
-    specs = [Job(cfg, out_dir) for cfg, out_dir in jobs]
-    return run_training(population_config(specs), group_dir, jobs=specs)
-
-
-class _Signals:
-    """SIGTERM / SIGUSR1 to the launcher reach the workers, which checkpoint and stop; no group is
-    started after one (a rerun of the same command runs them)."""
-
-    def __init__(self) -> None:
-        self.stopped = False
-        for sig in (signal.SIGTERM, signal.SIGUSR1):
-            signal.signal(sig, self._forward)
-
-    def _forward(self, signum, frame) -> None:
-        self.stopped = True
-        for child in multiprocessing.active_children():
-            os.kill(child.pid, signum)
-
-
 class PopulationLauncher(Launcher):
-    def __init__(self, n_workers: int | None = None, n_jobs: int | None = None) -> None:
+    def __init__(self, engine: str = "local", n_workers: int | None = None, n_jobs: int | None = None,
+                 ray: Any = None, submitit: Any = None) -> None:
+        from introspective_dqn.config import ConfigError
+        from introspective_dqn.engines import make_engine
+
         super().__init__()
         if n_workers is not None and n_workers < 1 or n_jobs is not None and n_jobs < 1:
-            from introspective_dqn.config import ConfigError
-
             raise ConfigError(f"hydra.launcher.n_workers must be >= 1, got {n_workers if n_jobs is None else n_jobs}")
         self.n_workers = n_workers if n_workers is not None else n_jobs
+        self.engine = make_engine(engine, n_workers=self.n_workers, ray=_plain(ray), submitit=_plain(submitit))
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
@@ -157,11 +163,12 @@ class PopulationLauncher(Launcher):
     # ------------------------------------------------------------------ launch
     def launch(self, job_overrides, initial_job_idx: int) -> list[JobReturn]:
         from introspective_dqn.config import to_object
+        from introspective_dqn.engines import Group
 
         setup_globals()
         assert self.config is not None and self.hydra_context is not None and self.task_function is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        sweep_dir = Path(str(self.config.hydra.sweep.dir))
+        sweep_dir = Path(str(self.config.hydra.sweep.dir)).absolute()  # a Ray or SLURM worker's cwd is not ours
         sweep_dir.mkdir(parents=True, exist_ok=True)
         configs, groups, demo_files = [], {}, {}
         for i, overrides in enumerate(job_overrides):
@@ -182,7 +189,7 @@ class PopulationLauncher(Launcher):
                   for n, g in enumerate(split_by_demos(members, demo_files))}
         log.info(f"Launching {len(configs)} jobs as {len(groups)} populations")
         returns: list[JobReturn | None] = [None] * len(configs)
-        pending: list[tuple[list[int], list[tuple[Any, str]], str | None]] = []
+        pending: list[Group] = []
         for members in groups.values():
             group_dir = None
             if len(members) > 1:
@@ -200,71 +207,32 @@ class PopulationLauncher(Launcher):
             if jobs:
                 if group_dir is not None and len(jobs) == 1:
                     group_dir = None  # the others failed to start: the last one runs on its own
-                pending.append(([i for i, _ in jobs], [job for _, job in jobs], group_dir))
+                pending.append(Group([i for i, _ in jobs], [job for _, job in jobs], group_dir))
         self._run(pending, returns)
         return returns  # type: ignore[return-value]
 
-    def _run(self, pending, returns) -> None:
-        """Train the groups, ``n_workers`` at a time, and fill in their jobs' returns."""
-        from introspective_dqn.config import UserError
+    def _run(self, groups, returns) -> None:
+        """Train the groups on the engine and fill in their jobs' returns."""
         from introspective_dqn.rundir import report
 
-        workers = self.n_workers or os.cpu_count() or 1
         objective = OmegaConf.select(self.config, "objective")
 
-        def done(indices, result) -> None:
-            for k, i in enumerate(indices):
+        def done(group, result) -> None:
+            for k, (i, (cfg, out_dir)) in enumerate(zip(group.indices, group.jobs, strict=True)):
                 ret = returns[i]
                 if isinstance(result, BaseException):
                     ret.status, ret.return_value = JobStatus.FAILED, result
                 else:
                     ret.status = JobStatus.COMPLETED
                     ret.return_value = float(result[k][objective]) if objective else result[k]
-                    cfg, out_dir = jobs_of[i]
                     print(f"job #{ret.hydra_cfg.hydra.job.num}: {report(cfg, out_dir, result[k])}")
 
-        jobs_of = {i: job for indices, jobs, _ in pending for i, job in zip(indices, jobs, strict=True)}
-        if workers == 1 or len(pending) == 1:  # in this process, one group after another
-            stopped = False
-            for indices, jobs, group_dir in pending:
-                if stopped:  # a signal stopped the last group: start no other
-                    done(indices, UserError("not started: the launcher was stopped by a signal; "
-                                            "run the same command to continue"))
-                    continue
-                try:
-                    result = _train(jobs, group_dir)
-                    stopped = any(r["stopped_early"] for r in result)
-                    done(indices, result)
-                except Exception as e:  # noqa: BLE001 - reported job by job, as Hydra does
-                    done(indices, e)
-            return
-        ctx = multiprocessing.get_context("spawn")
-        signals = _Signals()
-        queue = list(pending)
-        with ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx) as pool:
-            running: dict = {}
-            while queue or running:
-                # start groups only while a worker is free: the pool would queue them ahead, and
-                # a queued group could not be held back after a signal
-                while queue and len(running) < workers and not signals.stopped:
-                    indices, jobs, group_dir = queue.pop(0)
-                    running[pool.submit(_train, jobs, group_dir)] = indices
-                if signals.stopped:
-                    for indices, _, _ in queue:
-                        done(indices, UserError("not started: the launcher was stopped by a signal; "
-                                                "run the same command to continue"))
-                    queue = []
-                if not running:
-                    break
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    indices = running.pop(fut)
-                    try:
-                        done(indices, fut.result())
-                    except BrokenProcessPool:
-                        done(indices, UserError("a worker process died (killed?); run the same command to resume"))
-                    except Exception as e:  # noqa: BLE001 - reported job by job, as Hydra does
-                        done(indices, e)
+        self.engine.run(groups, done)
+
+
+def _plain(node):
+    """A launcher sub-config as plain dicts, its interpolations (``${hydra.sweep.dir}``) resolved."""
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
 def _job_part(sweep_config: DictConfig) -> DictConfig:

@@ -21,7 +21,7 @@ loops, DQN for the TorchRL one) and hands the rest to a :class:`RunContext`:
   the log cadence (``logging.log_every``) with the scalars every loop writes
   (``charts/SPS``, ``charts/epsilon``, the queue, the embedding cache), and a final
   set at the end of every run, however short;
-* **signals and the stop / checkpoint cadence** — SIGINT, SIGTERM and SIGUSR1 finish
+* **signals and the stop / checkpoint cadence** — SIGINT, SIGTERM, SIGUSR1 and SIGUSR2 finish
   the step, checkpoint and stop; ``train.episodes`` / ``train.frames`` end the run;
   ``train.checkpoint_every`` writes periodic checkpoints.  Tests stop a run
   deterministically with ``stop_after=N`` (the N-th stop check acts as a signal).
@@ -115,7 +115,7 @@ def population_config(jobs: list[Job]) -> Config:
     return dataclasses.replace(jobs[0].cfg, population=sum(j.cfg.population for j in jobs))
 
 
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
 #: a stop signal that arrived before a run's loop started (see :func:`defer_stop_signals`)
 _EARLY = {"requested": False}
 
@@ -132,8 +132,9 @@ def defer_stop_signals() -> None:
 
 
 class GracefulExit:
-    """SIGINT, SIGTERM and SIGUSR1 (SLURM's preemption warning) set a flag; the loop finishes
-    its step, writes a checkpoint, flushes and stops."""
+    """SIGINT, SIGTERM, SIGUSR1 and SIGUSR2 (the preemption warnings of SLURM's ``--signal``;
+    submitit sends USR2) set a flag; the loop finishes its step, writes a checkpoint, flushes and
+    stops."""
 
     def __init__(self):
         self.requested = False
