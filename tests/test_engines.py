@@ -110,6 +110,18 @@ def test_every_engine_writes_the_basic_launchers_rows(reference, tmp_path):
     assert sorted(p.name for p in (tmp_path / "ray" / ".population").iterdir()) == ["jobs_0-2_2", "jobs_1-3_2"]
 
 
+def test_max_members_cuts_the_populations_and_keeps_the_rows(reference, tmp_path):
+    from hydra_plugins.introspective_population_launcher.population_launcher import split_by_size
+
+    assert split_by_size([0, 1, 2, 3], {0: 2, 1: 2, 2: 3, 3: 1}, 4) == [[0, 1], [2, 3]]
+    assert split_by_size([0, 1], {0: 5, 1: 1}, 4) == [[0], [1]]  # a job larger than the cap: alone
+    assert split_by_size([0, 1, 2], {}, None) == [[0, 1, 2]]
+    res = run(tmp_path, "hydra.launcher.n_workers=2", "hydra.launcher.max_members=2")  # each job alone
+    assert "Launching 4 jobs as 4 populations" in res.stdout + res.stderr
+    assert not (tmp_path / ".population").exists()
+    same_rows(tmp_path, reference)
+
+
 def test_a_group_lost_with_its_ray_node_is_retried_and_resumes_exactly(ray_cluster, reference, tmp_path):
     proc = subprocess.Popen(command(tmp_path, *ray_args(ray_cluster)), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)

@@ -17,6 +17,8 @@ group; ``hydra.launcher.ray.init.address``, ``hydra.launcher.ray.remote.num_cpus
   similarity kind, ``shaping=none|introspective|rlfd``) split the populations.  DQN jobs that
   name ``agent.learner=stacked`` batch over :data:`DQN_BATCHED_KEYS` (seeds, ρ and its schedule,
   σ); the other TorchRL learners' jobs are groups of one, run as the basic launcher would.
+  ``hydra.launcher.max_members=N`` caps a population at N members (whole jobs): Mario's
+  emulators step one member after another, so on a cluster many small populations run faster.
 * **Outputs.** Every job gets its own directory exactly where the basic launcher puts it
   (Hydra's own ``run_job`` writes ``.hydra/``), with its own ``metrics.csv`` (its member
   indices and seeds), TensorBoard run and summary; ``introspective_dqn.analyze`` reads them
@@ -101,6 +103,9 @@ class PopulationLauncherConf:
     n_workers: int | None = None
     #: hydra-joblib-launcher's name for n_workers, accepted so that joblib commands keep working
     n_jobs: int | None = None
+    #: members per population at most (None: no cap); for emulator-bound envs, whose members step
+    #: one after another in a population's process, so that a cluster runs them side by side
+    max_members: int | None = None
     ray: RayConf = dataclasses.field(default_factory=RayConf)
     submitit: SubmititConf = dataclasses.field(default_factory=SubmititConf)
 
@@ -132,6 +137,19 @@ def group_key(cfg) -> str | None:
     return repr(sorted(d.items()))
 
 
+def split_by_size(members: list[int], sizes: dict[int, int], max_members: int | None) -> list[list[int]]:
+    """Consecutive jobs of a group, cut into populations of at most ``max_members`` members (a
+    job larger than that is a population of its own); None: one population."""
+    if max_members is None:
+        return [members]
+    out: list[list[int]] = [[]]
+    for i in members:
+        if out[-1] and sum(sizes.get(j, 1) for j in out[-1]) + sizes.get(i, 1) > max_members:
+            out.append([])
+        out[-1].append(i)
+    return out
+
+
 def split_by_demos(members: list[int], demos: dict[int, str | None]) -> list[list[int]]:
     """Jobs with and without the same demos file share a population (the file seeds the queues of
     the members that name it); jobs naming different files do not: one population per file, the
@@ -144,7 +162,7 @@ def split_by_demos(members: list[int], demos: dict[int, str | None]) -> list[lis
 
 class PopulationLauncher(Launcher):
     def __init__(self, engine: str = "local", n_workers: int | None = None, n_jobs: int | None = None,
-                 ray: Any = None, submitit: Any = None) -> None:
+                 max_members: int | None = None, ray: Any = None, submitit: Any = None) -> None:
         from introspective_dqn.config import ConfigError
         from introspective_dqn.engines import make_engine
 
@@ -152,6 +170,9 @@ class PopulationLauncher(Launcher):
         if n_workers is not None and n_workers < 1 or n_jobs is not None and n_jobs < 1:
             raise ConfigError(f"hydra.launcher.n_workers must be >= 1, got {n_workers if n_jobs is None else n_jobs}")
         self.n_workers = n_workers if n_workers is not None else n_jobs
+        if max_members is not None and max_members < 1:
+            raise ConfigError(f"hydra.launcher.max_members must be >= 1, got {max_members}")
+        self.max_members = max_members
         self.engine = make_engine(engine, n_workers=self.n_workers, ray=_plain(ray), submitit=_plain(submitit))
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
@@ -170,7 +191,7 @@ class PopulationLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         sweep_dir = Path(str(self.config.hydra.sweep.dir)).absolute()  # a Ray or SLURM worker's cwd is not ours
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        configs, groups, demo_files = [], {}, {}
+        configs, groups, demo_files, sizes = [], {}, {}, {}
         for i, overrides in enumerate(job_overrides):
             idx = initial_job_idx + i
             sweep_config = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
@@ -180,13 +201,14 @@ class PopulationLauncher(Launcher):
             configs.append(sweep_config)
             try:
                 cfg = to_object(_job_part(sweep_config))
-                key, demo_files[i] = group_key(cfg), cfg.demos
+                key, demo_files[i], sizes[i] = group_key(cfg), cfg.demos, cfg.population
             except Exception as e:  # a bad config: its own job reports the error the usual way
                 log.debug(f"job #{idx} runs on its own: {e}")
                 key = None
             groups.setdefault(key if key is not None else ("alone", i), []).append(i)
-        groups = {(k, n): g for k, members in groups.items()
-                  for n, g in enumerate(split_by_demos(members, demo_files))}
+        groups = {(k, n, m): c for k, members in groups.items()
+                  for n, g in enumerate(split_by_demos(members, demo_files))
+                  for m, c in enumerate(split_by_size(g, sizes, self.max_members))}
         log.info(f"Launching {len(configs)} jobs as {len(groups)} populations")
         returns: list[JobReturn | None] = [None] * len(configs)
         pending: list[Group] = []

@@ -1,0 +1,8 @@
+- experiment/condition=plain
+- +experiment=paper_mario_fig5
+- population=1
+- seed=1
+- train.episodes=20
+- env.max_steps=500
+- train.checkpoint_every=2000
+- logging.progress=False

@@ -1,0 +1,8 @@
+- experiment/condition=introspective_rho1.0
+- +experiment=paper_mario_fig5
+- population=1
+- seed=0
+- train.episodes=20
+- env.max_steps=500
+- train.checkpoint_every=2000
+- logging.progress=False
