@@ -9,7 +9,9 @@ composing, and :func:`to_object` (``OmegaConf.to_object``) runs each schema's
 One config group per module: ``env`` (``introspective_dqn.envs``), ``agent``
 (``introspective_dqn.learners``), ``qfunction`` (``introspective_dqn.qfunctions``),
 ``shaping`` (``introspective_dqn.shaping`` / ``potential`` / ``queue``) and
-``similarity`` (``introspective_dqn.similarity``).
+``similarity`` (``introspective_dqn.similarity``).  The rules between groups (which learner
+takes which Q-function, what needs demos, where SIL and ``shaping.shape_at`` run, ...) are all in
+:func:`check_combination`, which every run passes before it builds anything.
 """
 
 from __future__ import annotations
@@ -453,6 +455,57 @@ class Config:
         _check(self.threads >= 1, f"threads must be >= 1, got {self.threads}")
         _check(self.seed >= 0, f"seed must be >= 0, got {self.seed}")
         _check(self.device == "cpu" or self.device.startswith("cuda"), f"device must be cpu or cuda[:N], got {self.device}")
+
+
+def stacked_dqn(cfg: Config) -> bool:
+    """Whether ``agent=dqn`` trains on the stacked P-member learner (``agent.learner``; ``auto``:
+    the TorchRL one-member learner at ``population=1``, the stacked one above, and the stacked one
+    whenever ``agent.sil_weight > 0``: only it has the self-imitation loss)."""
+    return cfg.agent.name == "dqn" and (cfg.agent.learner == "stacked" or (
+        cfg.agent.learner == "auto" and (cfg.population > 1 or cfg.agent.sil_weight > 0)))
+
+
+def check_combination(cfg: Config) -> None:
+    """The rules *between* config groups, in one place; a :class:`ConfigError` naming the keys.
+
+    Each group's own ranges are checked by its dataclass when the config is built
+    (``__post_init__``).  These rules need several groups at once, so they run when a run starts
+    (:func:`introspective_dqn.runners.run_training`, once per job).  A component still refuses
+    what it cannot build from a valid config (an env it does not know, a compiled backend that
+    does not cover a config, a demos file that does not fit the env)."""
+    a, q, sh, sim = cfg.agent, cfg.qfunction, cfg.shaping, cfg.similarity
+    sil = getattr(a, "sil_weight", 0.0) > 0
+    stacked = stacked_dqn(cfg)
+    if a.name == "dqn" and not stacked and cfg.population != 1:
+        raise ConfigError("agent.learner=torchrl trains one member per process: set population=1, or "
+                          "agent.learner=stacked for P members in one process (docs/deviations.md)")
+    if stacked and q.name != "mlp":
+        raise ConfigError("agent.learner=stacked needs qfunction=mlp")
+    if a.name == "dqn" and q.name == "tile" and q.init != 0.0:
+        raise ConfigError("qfunction.init is only implemented for agent=q_lambda (the DQN tile head starts at 0)")
+    if a.name == "q_lambda" and q.name == "mlp" and cfg.device != "cpu":
+        raise ConfigError("agent=q_lambda qfunction=mlp runs on device=cpu")
+    if sh.shape_at != "collection" and not stacked:
+        raise ConfigError("shaping.shape_at=sample needs agent=dqn agent.learner=stacked (a replay buffer)")
+    if sh.truncated != "offer" and not ((a.name == "q_lambda" and q.name == "tile") or stacked):
+        raise ConfigError(f"shaping.truncated={sh.truncated} is implemented for the tile Q(λ) loop and the "
+                          f"stacked DQN (agent.learner=stacked), not agent={a.name} qfunction={q.name}")
+    if sil and a.name == "dqn" and not stacked:
+        raise ConfigError("agent.sil_weight > 0 needs agent.learner=stacked or auto (the TorchRL DQNLoss "
+                          "learner has no self-imitation loss)")
+    if sil and a.name == "q_lambda" and q.name == "mlp":
+        raise ConfigError("agent.sil_weight > 0 is implemented for qfunction=tile and agent=dqn, not the neural "
+                          "Q(λ) (agent=q_lambda qfunction=mlp)")
+    if sil and sh.name == "rlfd":
+        raise ConfigError("agent.sil_weight > 0 needs shaping=none or shaping=introspective (shaping=rlfd keeps no queue)")
+    if sh.name == "none" and not sil and cfg.demos is not None:
+        raise ConfigError("demos= is only used with shaping=introspective or shaping=rlfd (or agent.sil_weight > 0)")
+    if sh.name == "rlfd" and cfg.demos is None:
+        raise ConfigError("shaping=rlfd needs demos=PATH (Brys et al. 2015 shape from demonstrations)")
+    if sh.name != "none" and sim.name == "embedding" and q.name != "mlp":
+        raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
+    if sh.name != "none" and sim.name == "tile" and (q.name != "tile" or not hasattr(cfg.env, "tile_low")):
+        raise ConfigError(f"similarity=tile needs qfunction=tile on a tile-coded env (not env={cfg.env.name})")
 
 
 SCHEMAS = {

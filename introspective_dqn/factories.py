@@ -116,8 +116,6 @@ def make_q_network(cfg: Config, obs_dim: int, n_actions: int):
     if q.name == "mlp":
         return make_mlp_qnet(obs_dim, n_actions, q.hidden)
     if q.name == "tile" and has_tile_box(cfg):
-        if q.init != 0.0:
-            raise ConfigError("qfunction.init is only implemented for agent=q_lambda (the DQN tile head starts at 0)")
         return make_tile_qnet(make_tile_coder(cfg), n_actions)
     raise ConfigError(f"qfunction={q.name} is not supported by agent={cfg.agent.name} on env={cfg.env.name}")
 
@@ -168,11 +166,7 @@ def make_similarity(cfg: Config, obs_dim: int, dev: torch.device, members: Membe
     """g of eq. 1 on raw states (``similarity=raw``; ``members``: one σ per member) or the tile-overlap
     similarity (``similarity=tile``)."""
     if cfg.similarity.name == "tile":
-        if cfg.qfunction.name != "tile" or not has_tile_box(cfg):
-            raise ConfigError(f"similarity=tile needs qfunction=tile on a tile-coded env (not env={cfg.env.name})")
         return TileSimilarity(make_tile_coder(cfg, dev))
-    if cfg.similarity.name == "embedding":
-        raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
     def sigma_of(c: Config) -> list[float]:
         sigma = c.similarity.sigma if c.similarity.sigma is not None else c.env.sigma
         if len(sigma) not in (1, obs_dim):
@@ -204,17 +198,11 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
     demos = load_demos_for(source, obs_dim, n_actions)
     sil = any(getattr(c.agent, "sil_weight", 0.0) > 0 for c in ([cfg] if members is None else members.cfgs))
     if sh.name == "none" and not sil:
-        if demos is not None:
-            raise ConfigError("demos= is only used with shaping=introspective or shaping=rlfd (or agent.sil_weight > 0)")
         return None, None, None
-    if sh.name == "rlfd" and sil:
-        raise ConfigError("agent.sil_weight > 0 needs shaping=none or shaping=introspective (shaping=rlfd keeps no queue)")
     if sh.name != "none" and similarity is None:  # shaping=none here: self-imitation's queue alone, F = 0
         similarity = make_similarity(cfg, obs_dim, dev, members)
     rho = None if sh.name == "none" else rho_at(sh, torch.zeros(cfg.population, dtype=torch.int64), members).to(dev)
-    if sh.name == "rlfd":
-        if demos is None or (seeded is not None and not all(seeded)):
-            raise ConfigError("shaping=rlfd needs demos=PATH (Brys et al. 2015 shape from demonstrations)")
+    if sh.name == "rlfd":  # every member has the demos (config.check_combination)
         return DemonstrationPotential.from_demos(demos.to(dev), similarity, rho=rho).to(dev), None, None
     queue = ExperienceQueue(sh.capacity, obs_dim, cfg.population, device=dev)
     if demos is not None:  # §3.3: demonstrations initialise the queue (of the members that have them)

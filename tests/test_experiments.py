@@ -32,7 +32,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf, open_dict
 
-from introspective_dqn.config import register_configs, to_object
+from introspective_dqn.config import check_combination, register_configs, to_object
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -156,6 +156,7 @@ def test_preset_composes_for_every_condition(preset):
         miss = _missing(_override_refs(cond))
         assert not miss, f"{preset} {' '.join(cond)}: names config files that do not exist: {', '.join(miss)}"
         job_cfg = _resolve_job(_compose(base + cond))
+        check_combination(job_cfg)  # a preset's condition breaks no rule between config groups
         # each condition really selects what it names (and nothing the preset sets undoes it)
         for group, option in _override_refs(cond):
             want = _option_name(group, option)

@@ -16,29 +16,9 @@ spawn).
 
 from __future__ import annotations
 
-from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.config import Config, ConfigError, check_combination, stacked_dqn
 
 __all__ = ["run_training", "is_batchable", "stacked_dqn"]
-
-
-def stacked_dqn(cfg: Config) -> bool:
-    """Whether ``agent=dqn`` trains on the stacked P-member learner (``agent.learner``; ``auto``:
-    the TorchRL one-member learner at ``population=1``, the stacked one above, and the stacked one
-    whenever ``agent.sil_weight > 0``: only it has the self-imitation loss)."""
-    return cfg.agent.name == "dqn" and (cfg.agent.learner == "stacked" or (
-        cfg.agent.learner == "auto" and (cfg.population > 1 or cfg.agent.sil_weight > 0)))
-
-
-def _check_sil(cfg: Config) -> None:
-    """``agent.sil_weight > 0`` runs on the tile Q(λ) loop's torch path and the stacked DQN learner."""
-    if getattr(cfg.agent, "sil_weight", 0.0) <= 0:
-        return
-    if cfg.agent.name == "dqn" and not stacked_dqn(cfg):
-        raise ConfigError("agent.sil_weight > 0 needs agent.learner=stacked or auto (the TorchRL DQNLoss "
-                          "learner has no self-imitation loss)")
-    if cfg.agent.name == "q_lambda" and cfg.qfunction.name == "mlp":
-        raise ConfigError("agent.sil_weight > 0 is implemented for qfunction=tile and agent=dqn, not the neural "
-                          "Q(λ) (agent=q_lambda qfunction=mlp)")
 
 
 def is_batchable(cfg: Config) -> bool:
@@ -68,13 +48,8 @@ def run_training(cfg: Config, out_dir: str, stop_after: int | None = None, jobs=
 
     ``jobs``: several jobs trained as one population (tile Q(λ) only; see
     :func:`~introspective_dqn.runners.q_lambda.train_q_lambda`)."""
-    if cfg.shaping.shape_at != "collection" and not stacked_dqn(cfg):
-        raise ConfigError("shaping.shape_at=sample needs agent=dqn agent.learner=stacked (a replay buffer)")
-    _check_sil(cfg)
-    if cfg.shaping.truncated != "offer" and not (
-            (cfg.agent.name == "q_lambda" and cfg.qfunction.name == "tile") or stacked_dqn(cfg)):
-        raise ConfigError(f"shaping.truncated={cfg.shaping.truncated} is implemented for the tile Q(λ) loop and the "
-                          f"stacked DQN (agent.learner=stacked), not agent={cfg.agent.name} qfunction={cfg.qfunction.name}")
+    for job_cfg in [cfg] if jobs is None else [j.cfg for j in jobs]:
+        check_combination(job_cfg)
     if jobs is not None:
         if not is_batchable(cfg):
             raise ConfigError(f"agent={cfg.agent.name} qfunction={cfg.qfunction.name} runs one job per population")

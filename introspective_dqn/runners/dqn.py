@@ -45,7 +45,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.modules import QValueModule
 
 from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state, shaping_state
-from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.config import Config
 from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import make_q_network, make_shaping, schedule_rho
@@ -63,13 +63,6 @@ __all__ = ["train_dqn"]
 
 def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     a, sh, dev = cfg.agent, cfg.shaping, torch.device(cfg.device)
-    if cfg.population != 1:
-        raise ConfigError("agent.learner=torchrl trains one member per process: set population=1, or "
-                          "agent.learner=stacked for P members in one process (docs/deviations.md)")
-    if cfg.similarity.name == "embedding" and cfg.qfunction.name != "mlp" and sh.name == "introspective":
-        raise ConfigError("similarity=embedding needs qfunction=mlp (the Q-network's penultimate layer)")
-    if sh.shape_at != "collection":
-        raise ConfigError("shaping.shape_at=sample needs agent.learner=stacked")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
     ctx = RunContext(cfg, out_dir, n_episodes=None, max_frames=frames, stop_after=stop_after)
     if ctx.finished_summary is not None:

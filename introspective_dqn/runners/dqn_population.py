@@ -81,8 +81,6 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     a, sh, dev = cfg.agent, cfg.shaping, torch.device(cfg.device)
     if cfg.env.name not in POPULATION_ENVS:
         raise ConfigError(f"agent.learner=stacked runs on env={'|'.join(POPULATION_ENVS)}, got env={cfg.env.name}")
-    if cfg.qfunction.name != "mlp":
-        raise ConfigError("agent.learner=stacked needs qfunction=mlp")
     frames = cfg.train.frames if cfg.train.frames is not None else a.total_frames
     ctx = RunContext(cfg, out_dir, n_episodes=None, max_frames=frames, stop_after=stop_after, jobs=jobs)
     if ctx.finished_summary is not None:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state, shaping_state
-from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.config import Config
 from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import make_shaping, schedule_rho
@@ -39,8 +39,6 @@ __all__ = ["train_q_lambda_neural"]
 
 def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     P, a, qc, cpu = cfg.population, cfg.agent, cfg.qfunction, torch.device("cpu")
-    if cfg.device != "cpu":
-        raise ConfigError("agent=q_lambda qfunction=mlp runs on device=cpu")
     ctx = RunContext(cfg, out_dir, stop_after=stop_after)
     if ctx.finished_summary is not None:
         return ctx.finished_summary

@@ -85,8 +85,11 @@ def test_embedding_refresh_every_n_updates(tmp_path, cfg_factory):
 
 
 def test_the_torchrl_learner_is_one_member_per_process(tmp_path, cfg_factory):
+    from introspective_dqn.runners import run_training
+
     with pytest.raises(ConfigError, match="agent.learner=stacked"):
-        train_dqn(cfg_factory("agent=dqn", "population=2", *QUIET), str(tmp_path))
+        run_training(cfg_factory("agent=dqn", "agent.learner=torchrl", "population=2", *QUIET), str(tmp_path))
+    assert not (tmp_path / "metrics.csv").exists()
 
 
 @pytest.mark.parametrize("args", [

@@ -340,5 +340,7 @@ def test_shaping_none_builds_a_queue_only_for_self_imitation(cfg_factory):
     potential, queue, recorder = make_shaping(cfg, 4, 2, 1.0, torch.device("cpu"))
     assert potential is None and queue.capacity == 50 and recorder.queue is queue
     assert int(queue.size[0]) == 50 and float(queue.fraction_from_demos()[0]) == 1.0  # §3.3: demos seed it
-    with pytest.raises(ConfigError, match="demos="):
-        make_shaping(cfg_factory("shaping=none", "demos=data/demos/cartpole_10.npz"), 4, 2, 1.0, torch.device("cpu"))
+    from introspective_dqn.config import check_combination
+
+    with pytest.raises(ConfigError, match="demos="):  # demos with nothing to seed: refused before any part is built
+        check_combination(cfg_factory("shaping=none", "demos=data/demos/cartpole_10.npz"))
