@@ -234,8 +234,8 @@ class RayEngine:
 
     def __init__(self, init: dict | None = None, remote: dict | None = None):
         self.init = {"include_dashboard": False, **(init or {})}
-        if self.init.get("address") in (None, "", "local"):
-            self.init.pop("address", None)
+        if self.init.get("address") in (None, ""):
+            self.init["address"] = "local"  # a fresh Ray here, even where one is running
         self.remote = {"num_cpus": 1, "max_retries": 3, **(remote or {})}
 
     def run(self, groups: list[Group], done: Done) -> None:
@@ -251,12 +251,13 @@ class RayEngine:
                 ray.init(**self.init)
             except ConnectionError as e:
                 raise UserError(f"hydra.launcher.ray.init.address={self.init.get('address')}: {e}") from None
+        stop = None
         try:
             task = ray.remote(**{**self.remote, "retry_exceptions": False})(train_group)
             refs = {task.remote(g.jobs, g.group_dir, cwd=os.getcwd()): g for g in groups}
             stop = _CancelOnSignal(ray, refs)
             while refs:
-                ready, _ = ray.wait(list(refs), num_returns=1)
+                ready, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)  # a signal is handled within 1 s
                 for ref in ready:
                     g = refs.pop(ref)
                     try:
@@ -268,8 +269,9 @@ class RayEngine:
                     except rex.RayError as e:  # its worker or node lost more often than it may be retried
                         done(g, UserError(f"the group's worker or node was lost {self.remote['max_retries'] + 1} "
                                           f"times ({type(e).__name__}); run the same command to resume"))
-            stop.restore()
         finally:
+            if stop is not None:
+                stop.restore()
             if started_here:
                 ray.shutdown()
 

@@ -154,6 +154,22 @@ def test_a_sigkilled_ray_driver_leaves_no_worker_and_a_rerun_resumes(ray_cluster
     same_rows(tmp_path, reference)
 
 
+def test_a_sigtermed_ray_driver_stops_its_groups_at_a_checkpoint_and_a_rerun_resumes(ray_cluster, reference,
+                                                                                     tmp_path):
+    proc = subprocess.Popen(command(tmp_path, *ray_args(ray_cluster)), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        lock_holders(tmp_path, 2)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert out.count("stopped early by a signal") == 4, err[-3000:]  # both groups' jobs, cancelled mid-run
+    res = run(tmp_path, *ray_args(ray_cluster))
+    assert res.stdout.count("resuming") + res.stderr.count("resuming") == 2
+    same_rows(tmp_path, reference)
+
+
 def test_a_sigkilled_local_launcher_leaves_no_worker_and_a_rerun_resumes(reference, tmp_path):
     proc = subprocess.Popen(command(tmp_path, "hydra.launcher.n_workers=2"), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -190,3 +206,41 @@ def test_an_unknown_engine_is_one_line(tmp_path):
     assert res.returncode != 0
     assert "hydra.launcher.engine must be one of local, ray, submitit, got 'spark'" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_a_group_being_trained_elsewhere_is_refused_in_one_line(tmp_path, cfg_factory):
+    import fcntl
+
+    from introspective_dqn.config import UserError
+    from introspective_dqn.engines import LOCK_NAME, train_group
+
+    cfg = cfg_factory("train.episodes=3", "population=1", "logging.progress=false", "logging.tensorboard=false")
+    with open(tmp_path / LOCK_NAME, "w") as fh:  # another process (another open file) holds the lock
+        fh.write("otherhost 4242\n")
+        fh.flush()
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(UserError, match="being trained by another process .host and pid: otherhost 4242"):
+            train_group([(cfg, str(tmp_path))], None, lock_wait_s=0.3)
+    assert not (tmp_path / "metrics.csv").exists()
+
+
+def test_a_retry_before_the_first_checkpoint_does_not_duplicate_rows(tmp_path, cfg_factory):
+    from introspective_dqn.engines import train_group
+
+    cfg = cfg_factory("train.episodes=5", "population=2", "logging.progress=false", "logging.tensorboard=false")
+    fresh, retried = tmp_path / "fresh", tmp_path / "retried"
+    train_group([(cfg, str(fresh))], None)
+    retried.mkdir()
+    (retried / "metrics.csv").write_bytes((fresh / "metrics.csv").read_bytes()[:120])  # a lost attempt's rows
+    train_group([(cfg, str(retried))], None)
+    assert rows(retried) == rows(fresh)
+
+
+def test_submitit_and_engine_settings_are_checked_in_one_line():
+    from introspective_dqn.config import ConfigError
+    from introspective_dqn.engines import SubmititEngine, make_engine
+
+    with pytest.raises(ConfigError, match="submitit.cluster must be slurm, local or null, got 'pbs'"):
+        SubmititEngine({"cluster": "pbs", "folder": "/tmp/x"}).executor()
+    with pytest.raises(ConfigError, match="engine must be one of local, ray, submitit, got 'dask'"):
+        make_engine("dask", n_workers=None, ray=None, submitit=None)
