@@ -316,12 +316,13 @@ def tdm_cat(batches):
 def test_a_hand_written_step_loop_and_a_rollout_see_later_truncations_too():
     from torchrl.envs.utils import step_mdp
 
+    torch.manual_seed(0)  # rand_action draws from torch's global generator: no episode may fall before its cut
     sh = IntrospectiveShaping(capacity=500)
     env = cartpole(sh, StepCounter(max_steps=10))
     td = env.reset()
     for _ in range(10):
         td = step_mdp(env.step(env.rand_action(td)))
-    assert bool(td["truncated"]) and int(sh.queue.size) == 0
+    assert bool(td["truncated"]) and not bool(td["terminated"]) and int(sh.queue.size) == 0
     env.reset()  # the episode the StepCounter truncated ends before the reset drops anything
     assert int(sh.queue.size) == 10 and int(sh.recorder.length) == 0
     env.rollout(30, break_when_any_done=False)  # two truncations inside (post-step hook), one at its last step
