@@ -80,23 +80,26 @@ def train_group(jobs: list[tuple[Any, str]], group_dir: str | None, cwd: str | N
     from introspective_dqn.checkpoint import checkpoint_path
     from introspective_dqn.runners.harness import defer_stop_signals
 
-    defer_stop_signals()  # a signal during the start-up stops the run at its first step
-    if cwd is not None and os.path.isdir(cwd):
-        os.chdir(cwd)
-    from introspective_dqn.runners import run_training
-    from introspective_dqn.runners.harness import Job, population_config
+    undo = defer_stop_signals()  # a signal during the start-up stops the run at its first step
+    try:
+        if cwd is not None and os.path.isdir(cwd):
+            os.chdir(cwd)
+        from introspective_dqn.runners import run_training
+        from introspective_dqn.runners.harness import Job, population_config
 
-    ckpt_dir = group_dir if group_dir is not None else jobs[0][1]
-    os.makedirs(ckpt_dir, exist_ok=True)
-    with _exclusive(os.path.join(ckpt_dir, LOCK_NAME), lock_wait_s):
-        if not os.path.exists(checkpoint_path(ckpt_dir)):
-            for _, out_dir in jobs:
-                _remove_unsaved(out_dir)
-        if group_dir is None:
-            (cfg, out_dir), = jobs
-            return [run_training(cfg, out_dir)]
-        specs = [Job(cfg, out_dir) for cfg, out_dir in jobs]
-        return run_training(population_config(specs), group_dir, jobs=specs)
+        ckpt_dir = group_dir if group_dir is not None else jobs[0][1]
+        os.makedirs(ckpt_dir, exist_ok=True)
+        with _exclusive(os.path.join(ckpt_dir, LOCK_NAME), lock_wait_s):
+            if not os.path.exists(checkpoint_path(ckpt_dir)):
+                for _, out_dir in jobs:
+                    _remove_unsaved(out_dir)
+            if group_dir is None:
+                (cfg, out_dir), = jobs
+                return [run_training(cfg, out_dir)]
+            specs = [Job(cfg, out_dir) for cfg, out_dir in jobs]
+            return run_training(population_config(specs), group_dir, jobs=specs)
+    finally:
+        undo()  # a Ray worker, which trains one group after another, gets its own handlers back
 
 
 def _remove_unsaved(out_dir: str) -> None:
@@ -153,6 +156,9 @@ class LocalEngine:
 
     def run(self, groups: list[Group], done: Done) -> None:
         if self.n_workers == 1 or len(groups) <= 1:  # in this process, one group after another
+            from introspective_dqn.runners.harness import defer_stop_signals
+
+            defer_stop_signals()  # a signal between two groups stops the next one at its first step
             stopped = False
             for g in groups:
                 if stopped:  # a signal stopped the last group: start no other

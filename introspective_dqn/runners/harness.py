@@ -120,15 +120,21 @@ _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
 _EARLY = {"requested": False}
 
 
-def defer_stop_signals() -> None:
+def defer_stop_signals() -> Callable[[], None]:
     """From now until a run's loop starts, a stop signal is remembered instead of killing the
     process; the loop then checkpoints and stops at its first check (worker processes call this
-    first, so a signal during their start-up is not lost)."""
+    first, so a signal during their start-up is not lost).  Returns ``undo``, which puts back the
+    handlers as they were (for a process that trains one group after another)."""
     def remember(signum, frame):
         _EARLY["requested"] = True
 
-    for sig in _STOP_SIGNALS:
-        signal.signal(sig, remember)
+    old = {sig: signal.signal(sig, remember) for sig in _STOP_SIGNALS}
+
+    def undo() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+    return undo
 
 
 class GracefulExit:
