@@ -199,9 +199,14 @@ class LocalEngine:
                         done(g, e)
 
 
+_WATCHING: list[int] = []  # the launcher this pool worker watches (one thread per process)
+
+
 def _worker(jobs, group_dir, launcher_pid: int) -> list[dict]:
     """A pool worker's task: :func:`train_group`, ended with its launcher."""
-    threading.Thread(target=_watch_parent, args=(launcher_pid,), daemon=True).start()
+    if not _WATCHING:
+        _WATCHING.append(launcher_pid)
+        threading.Thread(target=_watch_parent, args=(launcher_pid,), daemon=True).start()
     result = train_group(jobs, group_dir)
     if os.getppid() != launcher_pid:  # the launcher died while we trained: nobody reads the result
         os._exit(0)

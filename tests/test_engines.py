@@ -1,6 +1,6 @@
 """``hydra.launcher.engine=local|ray|submitit``: the same rows everywhere, and the faults.
 
-One small study (two populations of two jobs, checkpointed every 300 steps) runs under each
+One small study (two introspective populations of two jobs, checkpointed every 300 steps) runs under each
 engine and under ``hydra/launcher=basic``; every job's ``metrics.csv`` but its ``wall_time`` is
 byte-identical.  The faults run on a real Ray cluster started here (a head with no CPUs and two
 one-CPU worker nodes, separate processes on loopback): a worker node killed mid-study, a
@@ -20,8 +20,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.xdist_group("engines")  # one worker: the cluster and the studies share 2 cores
-STUDY = ["seed=0,2", "shaping=none,introspective", "train.episodes=150", "population=2", "agent.backend=torch",
-         "train.checkpoint_every=300", "logging.progress=false", "logging.tensorboard=false"]
+EPISODES = 100
+# two populations of like cost (the tile bins split them), so both are mid-run when a fault strikes
+STUDY = ["seed=0,2", "shaping=introspective", "qfunction.bins=9,10", f"train.episodes={EPISODES}", "population=2",
+         "agent.backend=torch", "train.checkpoint_every=300", "logging.progress=false", "logging.tensorboard=false"]
 JOBS = ("0", "1", "2", "3")
 
 
@@ -47,7 +49,7 @@ def rows(job_dir: Path) -> bytes:
 def same_rows(sweep: Path, reference: Path) -> None:
     for j in JOBS:
         assert rows(sweep / j) == rows(reference / j), f"job {j}"
-        assert len(rows(sweep / j).splitlines()) == 1 + 2 * 150  # no row lost or duplicated
+        assert len(rows(sweep / j).splitlines()) == 1 + 2 * EPISODES  # no row lost or duplicated
 
 
 def lock_holders(sweep: Path, n: int, timeout: float = 180) -> dict[str, int]:
@@ -126,7 +128,7 @@ def test_a_group_lost_with_its_ray_node_is_retried_and_resumes_exactly(ray_clust
     proc = subprocess.Popen(command(tmp_path, *ray_args(ray_cluster)), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        group, pid = max(lock_holders(tmp_path, 2).items())  # the shaped group: the longer one
+        group, pid = max(lock_holders(tmp_path, 2).items())
         node, = (n for n in ray_cluster.worker_nodes
                  if n.all_processes["raylet"][0].process.pid in {p.pid for p in psutil.Process(pid).parents()})
         rows_before = len((tmp_path / ("1" if group == "jobs_1-3_2" else "0") / "metrics.csv").read_text().splitlines())
@@ -137,7 +139,7 @@ def test_a_group_lost_with_its_ray_node_is_retried_and_resumes_exactly(ray_clust
     finally:
         proc.kill()
     assert proc.returncode == 0, err[-3000:]
-    assert 1 < rows_before < 1 + 2 * 150  # the node died mid-run
+    assert 1 < rows_before < 1 + 2 * EPISODES  # the node died mid-run
     assert "resuming" in out + err  # the retry resumed from the checkpoint
     same_rows(tmp_path, reference)
 
@@ -214,7 +216,8 @@ def test_a_group_being_trained_elsewhere_is_refused_in_one_line(tmp_path, cfg_fa
     from introspective_dqn.config import UserError
     from introspective_dqn.engines import LOCK_NAME, train_group
 
-    cfg = cfg_factory("train.episodes=3", "population=1", "logging.progress=false", "logging.tensorboard=false")
+    cfg = cfg_factory("train.episodes=3", "population=1", "agent.backend=torch", "logging.progress=false",
+                      "logging.tensorboard=false")
     with open(tmp_path / LOCK_NAME, "w") as fh:  # another process (another open file) holds the lock
         fh.write("otherhost 4242\n")
         fh.flush()
@@ -227,7 +230,8 @@ def test_a_group_being_trained_elsewhere_is_refused_in_one_line(tmp_path, cfg_fa
 def test_a_retry_before_the_first_checkpoint_does_not_duplicate_rows(tmp_path, cfg_factory):
     from introspective_dqn.engines import train_group
 
-    cfg = cfg_factory("train.episodes=5", "population=2", "logging.progress=false", "logging.tensorboard=false")
+    cfg = cfg_factory("train.episodes=5", "population=2", "agent.backend=torch", "logging.progress=false",
+                      "logging.tensorboard=false")
     fresh, retried = tmp_path / "fresh", tmp_path / "retried"
     train_group([(cfg, str(fresh))], None)
     retried.mkdir()
