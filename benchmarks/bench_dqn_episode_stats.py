@@ -4,7 +4,7 @@ Both cases run the real ``train_dqn`` loop (unshaped, CartPole, one member), int
 round in one process, and write the same ``metrics.csv`` rows (checked).  The "transforms" case
 appends ``Compose(StepCounter(), RewardSum())`` to the env and reads each episode's length and
 return from their keys, as a TorchRL pipeline would; the default reads them from per-batch sums
-(:class:`introspective_dqn.runners.dqn.EpisodeSums`).  Prints frames/s of each and the time ratio.
+(:class:`introspective_dqn.runners.harness.EpisodeTally`).  Prints frames/s of each and the time ratio.
 
     python benchmarks/bench_dqn_episode_stats.py [--frames 6000] [--repeats 3]
 """
@@ -32,27 +32,25 @@ from introspective_dqn.runners import dqn as dqn_runner  # noqa: E402
 def with_transforms():
     from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 
-    orig_env, orig_record = dqn_runner.TransformedEnv, dqn_runner.EpisodeSums.record
+    orig_env, orig_record = dqn_runner.TransformedEnv, dqn_runner.record_episodes
 
-    def record(self, ctx, cfg, potential, batch, env_reward, loop, dev):
+    def record(tally, batch, env_reward, shaped, step0, on_end):
         n = batch.numel()
         done = batch.get(("next", "done")).reshape(n).numpy()
         lengths = batch.get(("next", "step_count")).reshape(n).numpy()
         returns = batch.get(("next", "episode_reward")).reshape(n).numpy().astype(np.float64)
         for e in np.flatnonzero(done).tolist():
-            step = loop["steps_seen"] + e + 1
-            ctx.episodes.end(np.zeros(1, dtype=np.int64), lengths[e:e + 1], returns[e:e + 1], returns[e:e + 1],
-                             step, step=step)
-        loop["steps_seen"] += n
+            on_end(np.zeros(1, dtype=np.int64), lengths[e:e + 1], returns[e:e + 1], returns[e:e + 1], step0 + e + 1)
         for key in ("step_count", "episode_reward"):
             batch.exclude(key, ("next", key), inplace=True)
+        return n
 
     dqn_runner.TransformedEnv = lambda env: TransformedEnv(env, Compose(StepCounter(), RewardSum()))
-    dqn_runner.EpisodeSums.record = record
+    dqn_runner.record_episodes = record
     try:
         yield
     finally:
-        dqn_runner.TransformedEnv, dqn_runner.EpisodeSums.record = orig_env, orig_record
+        dqn_runner.TransformedEnv, dqn_runner.record_episodes = orig_env, orig_record
 
 
 def run(frames: int) -> tuple[float, list]:

@@ -4,8 +4,8 @@ Read top to bottom:
 
 * env — ``GymWrapper`` over ``gymnasium.make_vec`` (sync, autoreset DISABLED,
   :mod:`introspective_dqn.envs.torchrl_env`), one sub-env.  Episode lengths and returns are
-  summed per collector batch (:class:`EpisodeSums`), not by TorchRL's ``StepCounter`` /
-  ``RewardSum``: those cost 1.11× the run time here (docs/deviations.md);
+  summed per collector batch (:class:`~introspective_dqn.runners.harness.EpisodeTally`), not by
+  TorchRL's ``StepCounter`` / ``RewardSum``: those cost 1.06× the run time here (docs/deviations.md);
 * policy — the Q-network (``qfunction=mlp``: ``observation -> embed -> action_value``;
   ``qfunction=tile``: a linear head over tiles), ``QValueModule`` and ε-greedy
   (:class:`~introspective_dqn.learners.dqn.DQNLearner`);
@@ -36,7 +36,6 @@ from __future__ import annotations
 import copy
 import time
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
@@ -50,7 +49,7 @@ from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import make_q_network, make_shaping, schedule_rho
 from introspective_dqn.learners.dqn import DQNLearner
-from introspective_dqn.runners.harness import RunContext
+from introspective_dqn.runners.harness import EpisodeTally, RunContext
 from introspective_dqn.similarity import EmbeddingSimilarity
 from introspective_dqn.transforms import (
     SHAPED_REWARD,
@@ -113,7 +112,12 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
         print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']}, episode "
               f"{int(ctx.episodes.count[0])} (the in-flight episode restarts from a fresh start state)")
     traj_base = loop["traj_next"]
-    episode = EpisodeSums()
+    tally = EpisodeTally(1)  # the episode in flight restarts on a resume (the collector's env is new)
+    tally.restart(loop["steps_seen"])
+
+    def episode_end(members, lengths, returns, shaped, step):
+        ctx.episodes.end(members, lengths, returns, shaped, step, step=step)
+        schedule_rho(cfg, potential, ctx.episodes.count, dev)
     last_loss = last_q = float("nan")
     # ENV: the collector gets the frames still to go
     collector = Collector(env, learner.policy, frames_per_batch=a.train_frequency,
@@ -139,7 +143,8 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
             if potential is not None:
                 batch.set(("next", "env_reward"), env_reward.clone())
                 batch.set(("next", "reward"), batch.get(("next", SHAPED_REWARD)))
-            episode.record(ctx, cfg, potential, batch, env_reward, loop, dev)
+            loop["steps_seen"] += record_episodes(tally, batch, env_reward, potential is not None, loop["steps_seen"],
+                                                  episode_end)
             if traj_base:  # trajectory ids stay unique across a resume
                 batch.set(("collector", "traj_ids"), batch.get(("collector", "traj_ids")) + traj_base)
             loop["traj_next"] = max(loop["traj_next"], int(batch.get(("collector", "traj_ids")).max()) + 1)
@@ -171,32 +176,11 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
         "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0})
 
 
-class EpisodeSums:
-    """The episode in flight of the one DQN member: its length, return and shaped return Σ (r + F),
-    continued across collector batches.  Sums run step by step in float64 (``np.add.accumulate``,
-    sequential like a Python loop), so the rows equal a per-frame loop's to the last bit."""
-
-    def __init__(self):
-        self.length, self.ret, self.shaped = 0, 0.0, 0.0
-
-    def record(self, ctx: RunContext, cfg: Config, potential, batch, env_reward, loop: dict, dev) -> None:
-        """One ``metrics.csv`` row per episode that ends in ``batch`` (a Python loop over its episode
-        ends, usually none or one per batch, never over frames)."""
-        n = batch.numel()
-        done = batch.get(("next", "done")).reshape(n).numpy()
-        r = env_reward.reshape(n).numpy().astype(np.float64)
-        x = r + batch.get(("next", SHAPING)).reshape(n).numpy().astype(np.float64) if potential is not None else r
-        start, zero = 0, np.zeros(1, dtype=np.int64)
-        for e in np.flatnonzero(done).tolist():
-            seg = slice(start, e + 1)
-            length = self.length + e + 1 - start
-            ret = np.add.accumulate(np.concatenate(([self.ret], r[seg])))[-1]
-            shaped = np.add.accumulate(np.concatenate(([self.shaped], x[seg])))[-1]
-            step = loop["steps_seen"] + e + 1
-            ctx.episodes.end(zero, np.array([length]), np.array([ret]), np.array([shaped]), step, step=step)
-            schedule_rho(cfg, potential, ctx.episodes.count, dev)
-            self.length, self.ret, self.shaped, start = 0, 0.0, 0.0, e + 1
-        self.length += n - start
-        self.ret = float(np.add.accumulate(np.concatenate(([self.ret], r[start:])))[-1])
-        self.shaped = float(np.add.accumulate(np.concatenate(([self.shaped], x[start:])))[-1])
-        loop["steps_seen"] += n
+def record_episodes(tally: EpisodeTally, batch, env_reward, shaped: bool, step0: int, on_end) -> int:
+    """The one member's frames of ``batch`` through the episode sums (``on_end`` writes a row per
+    episode that ends in it); returns the number of frames."""
+    n = batch.numel()
+    tally.add_frames(env_reward.reshape(1, n).numpy(),
+                     batch.get(("next", SHAPING)).reshape(1, n).numpy() if shaped else None,
+                     batch.get(("next", "done")).reshape(1, n).numpy(), step0, on_end)
+    return n

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
@@ -53,7 +52,7 @@ from introspective_dqn.envs.torchrl_env import wrap_vec
 from introspective_dqn.factories import Members, make_env, make_shaping, schedule_rho
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.qfunctions.mlp import MLPQ
-from introspective_dqn.runners.harness import Job, RunContext
+from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
 from introspective_dqn.shaping import shaping_reward
 from introspective_dqn.similarity import EmbeddingSimilarity
 from introspective_dqn.transforms import (
@@ -63,7 +62,7 @@ from introspective_dqn.transforms import (
     TakenShapingStream,
 )
 
-__all__ = ["train_dqn_population", "MemberEpisodeSums"]
+__all__ = ["train_dqn_population"]
 
 
 def member_networks(cfg: Config, seeds: list[int], obs_dim: int, n_actions: int) -> list[MLPQ]:
@@ -122,7 +121,11 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     if a.sil_weight > 0:
         learner.sil_queue = queue  # self-imitation from the members' queues (made with or without Φ)
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
-    episode = MemberEpisodeSums(P)
+    tally = EpisodeTally(P)  # every member's episode in flight, summed frame by frame
+
+    def episode_end(ends, lengths, returns, shaped, step):
+        ctx.episodes.end(ends, lengths, returns, shaped, step, step=step)
+        schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
 
     loop = {"collected": 0, "t_sampling": 0.0, "t_training": 0.0}
     ctx.track_module("learner", learner)
@@ -136,9 +139,10 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     if ctx.resuming:
         ctx.restore()
         vec.set_state(ctx.saved("env"))  # the members' generators; in-flight episodes restart
-        episode.frames = loop["collected"]
+        tally.restart(loop["collected"])
         print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']} per member "
               f"(the in-flight episodes restart from fresh start states)")
+    frames_seen = loop["collected"]  # env steps per member whose episodes are summed
     policy = TensorDictModule(learner.act, in_keys=["observation"], out_keys=["action"])
     # ENV: one collector batch is train_frequency frames of every member, [P, T]
     collector = Collector(env, policy, frames_per_batch=a.train_frequency * P,
@@ -164,7 +168,11 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
             env_reward = batch.get(("next", "reward"))
             if potential is not None and sh.shape_at == "collection":
                 batch.set(("next", "reward"), batch.get(("next", SHAPED_REWARD)))
-            episode.record(ctx, cfg, potential, members, batch, env_reward, dev)
+            T = batch.shape[-1]  # the episode sums: rows for the episodes that end in the batch
+            tally.add_frames(env_reward.reshape(P, T).numpy(),
+                             batch.get(("next", SHAPING)).reshape(P, T).numpy() if potential is not None else None,
+                             batch.get(("next", "done")).reshape(P, T).numpy(), frames_seen, episode_end)
+            frames_seen += T
             learner.extend(batch)
 
             # ALGO LOGIC: gradient_steps gradient steps per member per batch once learning_starts frames are in
@@ -208,33 +216,3 @@ def record_batch(recorder, batch, drop_truncated: bool = False) -> None:
     recorder.record_batch(batch.get("observation").reshape(P, T, -1).float(), act.long(),
                           nxt.get("reward").reshape(P, T).float(), term | trunc,
                           cut=(trunc & ~term) if drop_truncated else None)
-
-
-class MemberEpisodeSums:
-    """Every member's episode in flight: its length, return and shaped return Σ (r + F), continued
-    across collector batches.  The sums run frame by frame in float64 over all members at once (a
-    loop over the T frames of a batch, vectorised over members), so member k's rows equal those of a
-    one-member run to the last bit."""
-
-    def __init__(self, P: int):
-        self.length = np.zeros(P, dtype=np.int64)
-        self.ret = np.zeros(P)
-        self.shaped = np.zeros(P)
-        self.frames = 0  # frames per member recorded so far (env_steps of the rows)
-
-    def record(self, ctx: RunContext, cfg: Config, potential, members, batch, env_reward, dev) -> None:
-        P, T = batch.shape
-        done = batch.get(("next", "done")).reshape(P, T).numpy()
-        r = env_reward.reshape(P, T).numpy().astype(np.float64)
-        x = r + batch.get(("next", SHAPING)).reshape(P, T).numpy().astype(np.float64) if potential is not None else r
-        for t in range(T):
-            self.length += 1
-            self.ret += r[:, t]
-            self.shaped += x[:, t]
-            ends = np.flatnonzero(done[:, t])
-            if ends.size:
-                step = self.frames + t + 1
-                ctx.episodes.end(ends, self.length[ends], self.ret[ends], self.shaped[ends], step, step=step)
-                schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
-                self.length[ends], self.ret[ends], self.shaped[ends] = 0, 0.0, 0.0
-        self.frames += T

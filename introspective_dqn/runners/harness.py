@@ -16,7 +16,7 @@ loops, DQN for the TorchRL one) and hands the rest to a :class:`RunContext`:
 * **per-member episode statistics** — :class:`EpisodeLog` writes one
   ``metrics.csv`` row per finished episode and keeps each member's lengths and
   returns for the summary; :class:`EpisodeTally` keeps the sums of the episodes in
-  flight for the loops that step members in lockstep;
+  flight for every loop (a lockstep step at a time, or a DQN collector batch at a time);
 * **the monitor** — ``metrics.csv`` and TensorBoard (:class:`~introspective_dqn.monitor.RunMonitor`),
   the log cadence (``logging.log_every``) with the scalars every loop writes
   (``charts/SPS``, ``charts/epsilon``, the queue, the embedding cache), and a final
@@ -216,8 +216,10 @@ def log_watched(monitor: RunMonitor, step: int, queue=None, potential=None, simi
 class EpisodeTally:
     """Running sums of every member's episode in flight: start step, return, shaped return, Σ|F|.
 
-    For the loops that step all P members in lockstep (the step counter is the env step of
-    every member).  Returns are summed in float64 on the loop's device.
+    The one owner of the episode sums for every loop: the lockstep loops call :meth:`add` and
+    :meth:`clear` at each env step (the step counter is the env step of every member); the DQN
+    loops hand over a collector batch at a time (:meth:`add_frames`).  Returns are summed in
+    float64, in step order, on the loop's device.
     """
 
     def __init__(self, P: int, device: torch.device | str = "cpu"):
@@ -239,6 +241,23 @@ class EpisodeTally:
         self.start[finished] = t
         for x in (self.ret, self.shaped, self.abs_f):
             x.masked_fill_(done, 0.0)
+
+    def add_frames(self, reward: np.ndarray, shaping: np.ndarray | None, done: np.ndarray, step0: int,
+                   on_end: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int], None]) -> None:
+        """A collector batch of every member, ``[P, T]`` env steps ``step0 + 1 … step0 + T``, summed
+        frame by frame as :meth:`add` sums a lockstep step.  At each step where episodes end,
+        ``on_end(members, lengths, returns, shaped_returns, step)``, then their sums restart."""
+        r = torch.as_tensor(np.asarray(reward, dtype=np.float64), device=self.ret.device)
+        f = None if shaping is None else torch.as_tensor(np.asarray(shaping, dtype=np.float64), device=self.ret.device)
+        done_t = torch.as_tensor(np.asarray(done, dtype=bool), device=self.ret.device)
+        for t in range(r.shape[1]):  # a loop over the T frames of a batch, vectorised over members
+            self.add(r[:, t], None if f is None else f[:, t])
+            ends = np.flatnonzero(done[:, t])
+            if ends.size:
+                step = step0 + t + 1
+                idx = torch.as_tensor(ends, device=self.ret.device)
+                on_end(ends, step - self.start[ends], self.ret[idx].cpu().numpy(), self.shaped[idx].cpu().numpy(), step)
+                self.clear(done_t[:, t], ends, step)
 
     def restart(self, t: int) -> None:
         """Every member starts a new episode at step ``t`` (a resume that restarts the env)."""

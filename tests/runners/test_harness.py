@@ -167,3 +167,40 @@ def test_a_checkpoint_whose_demos_file_is_gone_resumes_only_with_the_same_bytes(
     shutil.copy(ROOT / "data" / "demos" / "cartpole_10.npz", b)
     res = run_training(cfg_factory(*args, f"demos={b}"), str(run), stop_after=20)
     assert res["stopped_early"]  # resumed (and stopped again), not refused
+
+
+def test_the_episode_sums_take_a_collector_batch_as_a_lockstep_loop_takes_its_steps():
+    """``EpisodeTally.add_frames`` (the DQN loops) gives each episode the length and the float64
+    sums, bit for bit, of adding its steps one by one in order; a batch split anywhere gives the
+    same rows."""
+    import numpy as np
+
+    from introspective_dqn.runners.harness import EpisodeTally
+
+    rng = np.random.default_rng(0)
+    P, T = 3, 40
+    r = rng.normal(size=(P, T)).astype(np.float32) * 1e3
+    f = rng.normal(size=(P, T)).astype(np.float32)
+    done = rng.random((P, T)) < 0.15
+
+    def rows(splits):
+        tally, out, t0 = EpisodeTally(P), [], 0
+        for t1 in [*splits, T]:
+            tally.add_frames(r[:, t0:t1], f[:, t0:t1], done[:, t0:t1], t0,
+                             lambda m, n, ret, sh, step: out.extend(zip(m.tolist(), n.tolist(), ret.tolist(),
+                                                                        sh.tolist(), [step] * len(m), strict=True)))
+            t0 = t1
+        return out
+
+    want = []
+    for k in range(P):  # one member at a time, a Python float64 sum step by step
+        start, ret, shaped = 0, 0.0, 0.0
+        for t in range(T):
+            ret += float(r[k, t])
+            shaped += float(r[k, t]) + float(f[k, t])
+            if done[k, t]:
+                want.append((k, t + 1 - start, ret, shaped, t + 1))
+                start, ret, shaped = t + 1, 0.0, 0.0
+    key = lambda row: (row[4], row[0])  # noqa: E731 - by step, then member
+    assert sorted(rows([]), key=key) == sorted(want, key=key) and len(want) > 10
+    assert rows([7, 8, 31]) == rows([])
