@@ -59,10 +59,6 @@ class Group:
     jobs: list[tuple[Any, str]]
     group_dir: str | None
 
-    @property
-    def checkpoint_dir(self) -> str:
-        return self.group_dir if self.group_dir is not None else self.jobs[0][1]
-
 
 #: called once per group with its jobs' summaries (in job order) or the error that ended it
 Done = Callable[[Group, "list[dict] | BaseException"], None]
