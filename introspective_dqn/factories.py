@@ -5,7 +5,7 @@ shaping follows the paper: ``shaping=introspective`` is the queue potential of e
 over a FILTER queue (Alg. 2) fed by the episode recorder (Alg. 1 lines 14, 18–22),
 seeded with demonstrations if given (§3.3); ``shaping=rlfd`` is Brys et al.'s static
 demonstration potential (eq. 2).  ρ may follow a schedule over a member's episodes
-(§5's future work, :func:`rho_at`).
+(§5's future work, :class:`RhoSchedule`).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from introspective_dqn.similarity import (
 )
 
 __all__ = ["make_env", "make_tile_coder", "make_qfunction", "make_q_network", "make_similarity", "make_shaping",
-           "load_demos_for", "rho_at", "schedule_rho", "Members", "q_floor_of"]
+           "load_demos_for", "RhoSchedule", "Members", "q_floor_of"]
 
 
 class Members:
@@ -121,35 +121,44 @@ def make_q_network(cfg: Config, obs_dim: int, n_actions: int):
 
 
 # ----------------------------------------------------------------- shaping
-def rho_at(sh, episode: torch.Tensor, members: Members | None = None) -> torch.Tensor:
-    """ρ of each member after ``episode [P]`` finished episodes (``shaping.rho_schedule``);
-    ``members``: each member's own ρ, ``rho_end`` and ``rho_decay_episodes`` (one schedule kind)."""
-    e = episode.double()
-    if members is not None:
-        sh = _MemberSchedule(*(torch.as_tensor(members.value(get), dtype=torch.float64) for get in (
-            lambda c: c.shaping.rho, lambda c: c.shaping.rho_end, lambda c: float(c.shaping.rho_decay_episodes))),
-            sh.rho_schedule)
-    if sh.rho_schedule == "linear":
-        rho = sh.rho + (sh.rho_end - sh.rho) * (e / sh.rho_decay_episodes).clamp(max=1.0)
-    elif sh.rho_schedule == "exponential":
-        rho = sh.rho_end + (sh.rho - sh.rho_end) * torch.exp(-e / sh.rho_decay_episodes)
-    else:
-        rho = torch.full_like(e, sh.rho) if members is None else sh.rho.expand_as(e).clone()
-    return rho.float()
+class RhoSchedule:
+    """ρ of eq. 4 for every member as its episodes go by (``shaping.rho_schedule``: constant,
+    linear or exponential from ``rho`` to ``rho_end`` over ``rho_decay_episodes``; §5's future
+    work).  The one owner of ρ's schedule: each run builds one (:meth:`of`), always ``[P]`` (each
+    member its job's values), and steps it at episode ends (:meth:`step`); the schedule has no
+    state of its own, ρ being a function of the episode counts that the run checkpoints."""
 
+    def __init__(self, kind: str, rho: torch.Tensor, rho_end: torch.Tensor, decay: torch.Tensor):
+        self.kind, self.rho, self.rho_end, self.decay = kind, rho, rho_end, decay
 
-class _MemberSchedule:
-    """``shaping``'s schedule keys as ``[P]`` tensors, for :func:`rho_at`."""
+    @classmethod
+    def of(cls, cfg: Config, members: Members | None = None) -> RhoSchedule:
+        """The schedule of ``cfg``'s ``population`` members (``members``: each its own job's keys)."""
+        def per_member(get) -> torch.Tensor:
+            vals = [float(get(cfg))] * cfg.population if members is None else [float(v) for v in members.values(get)]
+            return torch.tensor(vals, dtype=torch.float64)
 
-    def __init__(self, rho, rho_end, rho_decay_episodes, rho_schedule):
-        self.rho, self.rho_end, self.rho_decay_episodes, self.rho_schedule = rho, rho_end, rho_decay_episodes, rho_schedule
+        return cls(cfg.shaping.rho_schedule, per_member(lambda c: c.shaping.rho),
+                   per_member(lambda c: c.shaping.rho_end), per_member(lambda c: c.shaping.rho_decay_episodes))
 
+    def at(self, episodes, rows=None) -> torch.Tensor:
+        """ρ (float32) of the members ``rows`` (default: all) after ``episodes`` finished episodes each."""
+        e = torch.as_tensor(np.asarray(episodes)).double()
+        pick = (lambda x: x) if rows is None else (lambda x: x[torch.as_tensor(np.asarray(rows))])
+        rho, rho_end, decay = pick(self.rho), pick(self.rho_end), pick(self.decay)
+        if self.kind == "linear":
+            out = rho + (rho_end - rho) * (e / decay).clamp(max=1.0)
+        elif self.kind == "exponential":
+            out = rho_end + (rho - rho_end) * torch.exp(-e / decay)
+        else:
+            out = rho.expand_as(e).clone()
+        return out.float()
 
-def schedule_rho(cfg: Config, potential: Potential | None, episodes: np.ndarray, device,
-                 members: Members | None = None) -> None:
-    """Set ρ of every member after it finished ``episodes [P]`` episodes (no-op when ρ is constant)."""
-    if potential is not None and cfg.shaping.rho_schedule != "constant":
-        potential.rho = rho_at(cfg.shaping, torch.from_numpy(np.asarray(episodes)), members).to(device)
+    def step(self, potential: Potential | None, episodes, device, rows=None) -> None:
+        """Set ``potential``'s ρ for the members ``rows`` (its rows) after ``episodes`` episodes;
+        a constant ρ is left as it was built."""
+        if potential is not None and self.kind != "constant":
+            potential.rho = self.at(episodes, rows).to(device)
 
 
 def load_demos_for(cfg: Config, obs_dim: int, n_actions: int) -> Demonstrations | None:
@@ -201,7 +210,7 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
         return None, None, None
     if sh.name != "none" and similarity is None:  # shaping=none here: self-imitation's queue alone, F = 0
         similarity = make_similarity(cfg, obs_dim, dev, members)
-    rho = None if sh.name == "none" else rho_at(sh, torch.zeros(cfg.population, dtype=torch.int64), members).to(dev)
+    rho = None if sh.name == "none" else RhoSchedule.of(cfg, members).at(np.zeros(cfg.population, dtype=np.int64)).to(dev)
     if sh.name == "rlfd":  # every member has the demos (config.check_combination)
         return DemonstrationPotential.from_demos(demos.to(dev), similarity, rho=rho).to(dev), None, None
     queue = ExperienceQueue(sh.capacity, obs_dim, cfg.population, device=dev)

@@ -184,25 +184,24 @@ def test_rho_schedule_decays(cfg_factory, tmp_path, monkeypatch):
     import introspective_dqn.factories as tr
 
     seen = []
-    orig = tr.rho_at
+    orig = tr.RhoSchedule.at
 
-    def spy(sh, ep, members=None):
-        out = orig(sh, ep, members)
+    def spy(self, ep, rows=None):
+        out = orig(self, ep, rows)
         seen.append(out.clone())
         return out
 
-    monkeypatch.setattr(tr, "rho_at", spy)
+    monkeypatch.setattr(tr.RhoSchedule, "at", spy)
     cfg = cfg_factory("population=2", "train.episodes=10", "shaping=introspective", "shaping.rho=0.4",
                       "shaping.rho_schedule=linear", "shaping.rho_end=0.0", "shaping.rho_decay_episodes=8", *QUIET)
     train_q_lambda(cfg, str(tmp_path))
     assert seen[0].tolist() == pytest.approx([0.4, 0.4])
     # the last ρ set is the members' still training (a shrunk batch: runners/compaction.py)
     assert seen[-1].numel() in (1, 2) and seen[-1].tolist() == pytest.approx([0.0] * seen[-1].numel())
-    sh = cfg.shaping
-    sh.rho_schedule = "exponential"
-    import torch
-
-    assert orig(sh, torch.tensor([0, 8])).tolist() == pytest.approx([0.4, 0.4 * 2.718281828 ** -1], rel=1e-5)
+    cfg.shaping.rho_schedule = "exponential"
+    schedule = tr.RhoSchedule.of(cfg)  # [P]: one ρ per member, each after its own episode count
+    assert orig(schedule, [0, 8]).tolist() == pytest.approx([0.4, 0.4 * 2.718281828 ** -1], rel=1e-5)
+    assert orig(schedule, [8], rows=[1]).tolist() == pytest.approx([0.4 * 2.718281828 ** -1], rel=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -49,7 +49,7 @@ SCHEDULE_EXPONENTIAL = 2
 
 @njit(inline="always")
 def rho_after(kind, rho0, rho_end, decay, episodes):
-    """Twin of :func:`~introspective_dqn.factories.rho_at` for one member (float64, then float32)."""
+    """Twin of :meth:`~introspective_dqn.factories.RhoSchedule.at` for one member (float64, then float32)."""
     e = np.float64(episodes)
     if kind == SCHEDULE_LINEAR:
         x = e / decay

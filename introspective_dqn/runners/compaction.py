@@ -241,7 +241,7 @@ def shrink(batch: LiveBatch, retired: Retirement, env, build, loop: tuple, rho_o
     retired.follow(batch.live)
     pick = torch.as_tensor(keep)
     obs, action, phi = (None if x is None else x.index_select(0, pick.to(x.device)) for x in loop)
-    rho_of(potential, members)
+    rho_of(potential)  # the rows' ρ at their episode counts
     agent = parts["agent"]
     return Shrunk(agent, potential, parts.get("recorder"), parts["tally"], members, f_gamma,
                   LiveEnv(env, batch.live), obs, agent.qfn.features(obs), action, phi)

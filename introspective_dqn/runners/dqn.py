@@ -47,7 +47,7 @@ from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state
 from introspective_dqn.config import Config
 from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
-from introspective_dqn.factories import make_q_network, make_shaping, schedule_rho
+from introspective_dqn.factories import RhoSchedule, make_q_network, make_shaping
 from introspective_dqn.learners.dqn import DQNLearner
 from introspective_dqn.runners.harness import EpisodeTally, RunContext
 from introspective_dqn.similarity import EmbeddingSimilarity
@@ -115,9 +115,11 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     tally = EpisodeTally(1)  # the episode in flight restarts on a resume (the collector's env is new)
     tally.restart(loop["steps_seen"])
 
+    rho_schedule = RhoSchedule.of(cfg)
+
     def episode_end(members, lengths, returns, shaped, step):
         ctx.episodes.end(members, lengths, returns, shaped, step, step=step)
-        schedule_rho(cfg, potential, ctx.episodes.count, dev)
+        rho_schedule.step(potential, ctx.episodes.count, dev)
     last_loss = last_q = float("nan")
     # ENV: the collector gets the frames still to go
     collector = Collector(env, learner.policy, frames_per_batch=a.train_frequency,

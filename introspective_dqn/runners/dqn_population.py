@@ -49,7 +49,7 @@ from introspective_dqn.checkpoint import restore_shaping, shaping_state
 from introspective_dqn.config import Config, ConfigError
 from introspective_dqn.envs.classic import POPULATION_ENVS
 from introspective_dqn.envs.torchrl_env import wrap_vec
-from introspective_dqn.factories import Members, make_env, make_shaping, schedule_rho
+from introspective_dqn.factories import Members, RhoSchedule, make_env, make_shaping
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.qfunctions.mlp import MLPQ
 from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
@@ -123,9 +123,11 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
     refresh_every = cfg.similarity.refresh_every or (None if learner.hard else learner.sync_every)
     tally = EpisodeTally(P)  # every member's episode in flight, summed frame by frame
 
+    rho_schedule = RhoSchedule.of(cfg, members)
+
     def episode_end(ends, lengths, returns, shaped, step):
         ctx.episodes.end(ends, lengths, returns, shaped, step, step=step)
-        schedule_rho(cfg, potential, ctx.episodes.count, dev, members)
+        rho_schedule.step(potential, ctx.episodes.count, dev)
 
     loop = {"collected": 0, "t_sampling": 0.0, "t_training": 0.0}
     ctx.track_module("learner", learner)

@@ -42,13 +42,7 @@ import torch
 
 from introspective_dqn.config import Config
 from introspective_dqn.envs.delay import can_snapshot
-from introspective_dqn.factories import (
-    Members,
-    make_env,
-    make_qfunction,
-    make_shaping,
-    schedule_rho,
-)
+from introspective_dqn.factories import Members, RhoSchedule, make_env, make_qfunction, make_shaping
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.potential import phi_at
 from introspective_dqn.rng import Purpose
@@ -131,8 +125,10 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                                             ("recorder", recorder)) if v is not None})
     ctx.before_snapshot(batch.sync)  # checkpoints stay full-size
 
-    def rho_of(pot, mem):
-        schedule_rho(cfg, pot, ctx.episodes.count[batch.live], dev, mem)
+    rho_schedule = RhoSchedule.of(cfg, members)  # the full population's; the batch's rows step theirs
+
+    def rho_of(pot):
+        rho_schedule.step(pot, ctx.episodes.count[batch.live], dev, rows=batch.live)
 
     # ALGO LOGIC: Alg. 1 lines 6-7, the first state and action
     obs = torch.from_numpy(obs_np).to(dev, torch.float32)
@@ -220,7 +216,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                     if cfg.shaping.truncated == "drop":  # eq. 3 only on the episodes that terminate
                         recorder.reset(members=torch.from_numpy(trunc_np & ~term_np).to(dev))
                     recorder.end_rows(rows)  # ALGO LOGIC: Alg. 1 lines 18-22, eq. 3 and FILTER
-                rho_of(potential, members)
+                rho_of(potential)
                 tally.clear(done, finished, t)
                 if retired.update(batch.live[finished]):  # those who just ended their last episode start none
                     done_np = done_np & ~retired.rows

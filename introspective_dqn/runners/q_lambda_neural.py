@@ -26,7 +26,7 @@ from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state
 from introspective_dqn.config import Config
 from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
-from introspective_dqn.factories import make_shaping, schedule_rho
+from introspective_dqn.factories import RhoSchedule, make_shaping
 from introspective_dqn.learners.q_lambda_neural import NeuralWatkinsQLambda, TrunkSnapshot
 from introspective_dqn.potential import phi_at
 from introspective_dqn.qfunctions.mlp import MLPQ
@@ -61,6 +61,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
                                  bandwidth_scale=cfg.similarity.bandwidth_scale)
         similarity = snapshot.similarity
     potential, queue, recorder = make_shaping(cfg, obs_dim, n_actions, a.gamma, cpu, similarity=similarity)
+    rho_schedule = RhoSchedule.of(cfg)
     f_gamma = cfg.shaping.f_gamma(a.gamma)  # the γ of F (the agent's unless shaping.gamma is set)
     refresh_every = cfg.similarity.refresh_every or 500
     tally = EpisodeTally(P)
@@ -119,7 +120,7 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
                 if recorder is not None:  # Alg. 1 lines 18-22
                     recorder.end_episodes(done)
                 tally.clear(done, finished, t)
-                schedule_rho(cfg, potential, ctx.episodes.count, cpu)
+                rho_schedule.step(potential, ctx.episodes.count, cpu)
                 # the reset members' first state and action (Alg. 1 lines 6-7)
                 reset_obs = td_root["observation"]
                 a0, _ = agent.act(agent.q_values(reset_obs), purpose=Purpose.RESET_ACTION)
