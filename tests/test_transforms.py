@@ -154,6 +154,13 @@ def test_batch_postproc_equals_the_per_step_transform(next_action, num_envs, fra
 # ---------------------------------------------------------------------------------------------
 # The TorchRL user's transform: IntrospectiveShaping(capacity=..., rho=..., gamma=...)
 # ---------------------------------------------------------------------------------------------
+@pytest.fixture(autouse=True)
+def _seeded_torch():
+    """Random actions, ε draws and network weights come from torch's global generator: each test
+    starts it from the same seed, so what a test sees does not depend on which tests ran before."""
+    torch.manual_seed(0)
+
+
 def cartpole(*transforms, seed=0):
     env = TransformedEnv(GymEnv("CartPole-v1"))
     for t in transforms:
@@ -316,7 +323,6 @@ def tdm_cat(batches):
 def test_a_hand_written_step_loop_and_a_rollout_see_later_truncations_too():
     from torchrl.envs.utils import step_mdp
 
-    torch.manual_seed(0)  # rand_action draws from torch's global generator: no episode may fall before its cut
     sh = IntrospectiveShaping(capacity=500)
     env = cartpole(sh, StepCounter(max_steps=10))
     td = env.reset()

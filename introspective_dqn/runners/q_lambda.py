@@ -124,7 +124,6 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     batch = LiveBatch(P, {k: v for k, v in (("agent", agent), ("tally", tally), ("queue", queue),
                                             ("recorder", recorder)) if v is not None})
     ctx.before_snapshot(batch.sync)  # checkpoints stay full-size
-
     rho_schedule = RhoSchedule.of(cfg, members)  # the full population's; the batch's rows step theirs
 
     def rho_of(pot):
