@@ -26,9 +26,8 @@ checkpoint directory keeps two processes from training one group at once.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import errno
-import fcntl
 import multiprocessing
 import os
 import shutil
@@ -40,6 +39,8 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
+
+import filelock
 
 from introspective_dqn.config import ConfigError, UserError
 
@@ -105,38 +106,24 @@ def _remove_unsaved(out_dir: str) -> None:
     shutil.rmtree(os.path.join(out_dir, "tb"), ignore_errors=True)
 
 
-class _exclusive:
-    """An exclusive ``flock`` on ``path``, waited for up to ``wait_s`` seconds (a lost attempt's
-    process may take a moment to die), then a one-line :class:`UserError`."""
-
-    def __init__(self, path: str, wait_s: float):
-        self.path, self.wait_s, self.fh = path, wait_s, None
-
-    def __enter__(self):
-        self.fh = open(self.path, "a+")
-        deadline = time.monotonic() + self.wait_s
-        while True:
-            try:
-                fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                self.fh.seek(0)
-                self.fh.truncate()
-                self.fh.write(f"{socket.gethostname()} {os.getpid()}\n")  # who trains the group
-                self.fh.flush()
-                break
-            except OSError as e:
-                if e.errno not in (errno.EAGAIN, errno.EACCES) or time.monotonic() > deadline:
-                    self.fh.seek(0)
-                    holder = self.fh.read().strip() or "unknown"
-                    self.fh.close()
-                    raise UserError(f"{os.path.dirname(self.path)} is being trained by another process "
-                                    f"(host and pid: {holder}); wait for it to end, or stop it") from None
-                time.sleep(0.5)
-        return self
-
-    def __exit__(self, *exc):
-        fcntl.flock(self.fh, fcntl.LOCK_UN)
-        self.fh.close()
-        return False
+@contextlib.contextmanager
+def _exclusive(path: str, wait_s: float):
+    """The group's lock (``filelock``), waited for up to ``wait_s`` seconds (a lost attempt's
+    process may take a moment to die), then a one-line :class:`UserError` naming its holder."""
+    lock = filelock.FileLock(path, timeout=wait_s)
+    try:
+        lock.acquire()
+    except filelock.Timeout:
+        with open(path) as fh:
+            holder = fh.read().strip() or "unknown"
+        raise UserError(f"{os.path.dirname(path)} is being trained by another process "
+                        f"(host and pid: {holder}); wait for it to end, or stop it") from None
+    try:
+        with open(path, "w") as fh:
+            fh.write(f"{socket.gethostname()} {os.getpid()}\n")  # who trains the group
+        yield
+    finally:
+        lock.release()
 
 
 def _summaries_stopped(result: list[dict]) -> bool:
