@@ -144,8 +144,10 @@ class RhoSchedule:
     def at(self, episodes, rows=None) -> torch.Tensor:
         """ρ (float32) of the members ``rows`` (default: all) after ``episodes`` finished episodes each."""
         e = torch.as_tensor(np.asarray(episodes)).double()
-        pick = (lambda x: x) if rows is None else (lambda x: x[torch.as_tensor(np.asarray(rows))])
-        rho, rho_end, decay = pick(self.rho), pick(self.rho_end), pick(self.decay)
+        rho, rho_end, decay = self.rho, self.rho_end, self.decay
+        if rows is not None:
+            idx = torch.as_tensor(np.asarray(rows))
+            rho, rho_end, decay = rho[idx], rho_end[idx], decay[idx]
         if self.kind == "linear":
             out = rho + (rho_end - rho) * (e / decay).clamp(max=1.0)
         elif self.kind == "exponential":
