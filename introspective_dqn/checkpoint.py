@@ -224,22 +224,20 @@ def restore_rng(state: dict[str, Any], gym_envs: Sequence = (), process: bool = 
         random.setstate(state["random"])
 
 
-def shaping_state(queue, potential, similarity=None, snapshot=None) -> dict[str, Any]:
-    """The shaping side of a checkpoint: the queue, ρ (schedules change it), and for embedding
-    similarity the trunk snapshot and its refresh count (``snapshot`` is its saved form)."""
+def shaping_state(queue, similarity=None, snapshot=None) -> dict[str, Any]:
+    """The shaping side of a checkpoint: the queue, and for embedding similarity the trunk snapshot
+    and its refresh count (``snapshot`` is its saved form).  ρ is not saved: it is a function of
+    the episode counts (:class:`~introspective_dqn.factories.RhoSchedule`), which the harness saves."""
     return {"queue": queue.state_dict() if queue is not None else None,
-            "rho": potential.rho if potential is not None else None,
             "embedding_snapshot": snapshot,
             "embedding_refreshes": similarity.n_refreshes if similarity is not None else 0}
 
 
-def restore_shaping(state: dict[str, Any], queue, potential, similarity=None, load_snapshot=None) -> None:
+def restore_shaping(state: dict[str, Any], queue, similarity=None, load_snapshot=None) -> None:
     """Undo :func:`shaping_state`; ``load_snapshot(saved)`` puts the trunk snapshot back, after
     which the similarity is refreshed (its cached entry embeddings are recomputed)."""
     if queue is not None:
         queue.load_state_dict(state["queue"])
-    if potential is not None:
-        potential.rho = state["rho"]
     if load_snapshot is not None and state["embedding_snapshot"] is not None:
         load_snapshot(state["embedding_snapshot"])
         similarity.refresh()

@@ -140,10 +140,11 @@ class Potential(Protocol):
     * ``phi(obs [P, B, d], action [P, B]) -> [P, B]``: Φ of B state-action pairs per member;
     * ``phi_rows(rows [R], obs [R, B, d], action [R, B]) -> [R, B]``: the same for the members
       ``rows`` only (equal to ``phi(...)[rows]``; the Q(λ) loop's first Φ of new episodes);
-    * ``rho``: the scale ρ, a float or a ``[P]`` tensor, settable (schedules).
+    * ``rho``: the scale ρ, each member's (``[P]`` float32); set a float or a ``[P]`` tensor
+      (schedules do).
     """
 
-    rho: float | Tensor
+    rho: Tensor
 
     def phi(self, obs: Tensor, action: Tensor) -> Tensor: ...
 
@@ -303,11 +304,12 @@ def _check_query(name: str, obs: Tensor, action: Tensor, P: int | None, d: int) 
         raise ValueError(f"{name}: action must be an integer tensor, got {action.dtype}")
 
 
-def _apply_rho(phi: Tensor, rho: float | Tensor) -> Tensor:
-    if isinstance(rho, Tensor):
-        return phi * rho.to(device=phi.device, dtype=phi.dtype)[:, None]
-    return phi if rho == 1.0 else phi * rho
-
+def _scaled(phi: Tensor, rho_col: Tensor, rows: Tensor | None = None) -> Tensor:
+    """``phi [P|R, B]`` times each member's ρ (``rho_col``: ``[P, 1]`` float32, or ``[1, 1]``
+    shared by every member); ``rows``: the members of ``phi``'s rows."""
+    if rows is not None and rho_col.shape[0] > 1:
+        rho_col = rho_col.index_select(0, rows.to(rho_col.device))
+    return phi * rho_col.to(phi.device)
 
 def _members_of(similarity: Similarity, rows: Tensor) -> dict:
     """``{"member": rows}`` for a similarity with per-member parameters, else ``{}``."""
@@ -320,16 +322,17 @@ def _check_similarity_population(name: str, similarity: Similarity, P: int | Non
         raise ValueError(f"{name}: the similarity has parameters for {n} members, the population is {P}")
 
 
-def _check_rho(name: str, rho: float | Tensor, P: int | None) -> float | Tensor:
+def _check_rho(name: str, rho: float | Tensor, P: int | None) -> Tensor:
+    """ρ as a float32 ``[P]`` tensor (a float: every member's; ``[1]`` where P is not fixed)."""
     if isinstance(rho, Tensor):
         if rho.dim() != 1 or (P is not None and rho.shape[0] != P) or not rho.is_floating_point():
             raise ValueError(
                 f"{name}: rho must be a float or a float [P={P}] tensor, got {rho.dtype} {tuple(rho.shape)}"
             )
-        return rho
+        return rho.to(torch.float32)
     if isinstance(rho, bool) or not isinstance(rho, int | float):
         raise ValueError(f"{name}: rho must be a float or a [P] tensor, got {type(rho).__name__}")
-    return float(rho)
+    return torch.full((1 if P is None else P,), float(rho), dtype=torch.float32)
 
 
 def _check_floor(name: str, q_floor, P: int) -> Tensor | None:
@@ -429,13 +432,14 @@ class QueuePotential:
         self._overwritten: tuple | None = None
 
     @property
-    def rho(self) -> float | Tensor:
+    def rho(self) -> Tensor:
+        """Each member's ρ, ``[P]`` float32 (set a float or a ``[P]`` tensor)."""
         return self._rho
 
     @rho.setter
     def rho(self, value: float | Tensor) -> None:
         self._rho = _check_rho("QueuePotential", value, self.queue.population)
-        self._rho_col = self._rho.to(torch.float32)[:, None] if isinstance(self._rho, Tensor) else None
+        self._rho_col = self._rho[:, None]
 
     @property
     def q_floor(self) -> str | float | Tensor:
@@ -467,12 +471,6 @@ class QueuePotential:
         if key != self._weight_key or self._weight_val is None:
             self._weight_val, self._weight_key = q.q - f[:, None], key
         return self._weight_val
-
-    def _times_rho(self, phi: Tensor) -> Tensor:
-        col = self._rho_col
-        if col is None or col.device != phi.device:
-            return _apply_rho(phi, self._rho)
-        return phi * col
 
     def _normalized(self, phi: Tensor, rows: Tensor | None = None) -> Tensor:
         """``phi`` divided by the members' queue q range (``normalize="q_range"``), else ``phi``."""
@@ -628,14 +626,7 @@ class QueuePotential:
         out = best.sub(sq, alpha=0.5).exp_()
         if ok is not None:
             out = torch.where(ok, out, 0.0)  # outside [0, K) (no entry has it): 0
-        col = self._rho_col
-        if rows is None:
-            out = self._times_rho(out)
-        elif col is not None and col.device == out.device:
-            out = out * col.index_select(0, rows)
-        else:
-            out = _apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho)
-        return self._normalized(out, rows)
+        return self._normalized(_scaled(out, self._rho_col, rows), rows)
 
     def _phi_fast(self, keys: Tensor, obs: Tensor, action: Tensor, rows: Tensor | None = None) -> Tensor:
         x1, sq, ok = self._fast_query(obs, action, rows)
@@ -737,7 +728,7 @@ class QueuePotential:
         out = masked_max_potential(
             self.similarity, obs, keys, penalty, self._weight(), action, self.mode, self.max_elements
         )
-        return self._normalized(_apply_rho(out, self._rho))
+        return self._normalized(_scaled(out, self._rho_col))
 
     @torch.no_grad()
     def phi_rows(self, rows: Tensor, obs: Tensor, action: Tensor) -> Tensor:
@@ -749,13 +740,12 @@ class QueuePotential:
         fast = self._prepared_fast()
         if fast is not None:
             return self._phi_fast(fast.index_select(0, rows), obs, action, rows)
-        rho = self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho
         keys, penalty = self._prepared()
         keys = tuple(k.index_select(0, rows) for k in keys)
         penalty = penalty.index_select(0, rows) if penalty.shape[0] > 1 else penalty
         out = masked_max_potential(self.similarity, obs, keys, penalty, self._weight().index_select(0, rows),
                                    action, self.mode, self.max_elements, rows if getattr(self.similarity, "per_member", False) else None)
-        return self._normalized(_apply_rho(out, rho), rows)
+        return self._normalized(_scaled(out, self._rho_col, rows), rows)
 
     __call__ = phi
     forward = phi
@@ -820,12 +810,14 @@ class DemonstrationPotential(nn.Module):
         return cls(demos.obs, demos.action, similarity, rho=rho, **kw)
 
     @property
-    def rho(self) -> float | Tensor:
+    def rho(self) -> Tensor:
+        """Each member's ρ, ``[P]`` float32 (``[1]`` for demonstrations shared by any population)."""
         return self._rho
 
     @rho.setter
     def rho(self, value: float | Tensor) -> None:
         self._rho = _check_rho("DemonstrationPotential", value, self.population)
+        self._rho_col = self._rho[:, None]
 
     def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:
         key = (self.obs.data_ptr(), self.obs.device, id(self.similarity))
@@ -844,7 +836,7 @@ class DemonstrationPotential(nn.Module):
         out = masked_max_potential(
             self.similarity, obs, keys, penalty, None, action, "max_product", self.max_elements
         )
-        return _apply_rho(out, self._rho)
+        return _scaled(out, self._rho_col)
 
     @torch.no_grad()
     def phi_rows(self, rows: Tensor, obs: Tensor, action: Tensor) -> Tensor:
@@ -859,7 +851,7 @@ class DemonstrationPotential(nn.Module):
             self.similarity, obs, keys, penalty, None, action, "max_product", self.max_elements,
             rows if getattr(self.similarity, "per_member", False) else None,
         )
-        return _apply_rho(out, self._rho.index_select(0, rows) if isinstance(self._rho, Tensor) else self._rho)
+        return _scaled(out, self._rho_col, rows)
 
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
         return self.phi(obs, action)

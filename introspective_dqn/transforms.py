@@ -430,6 +430,7 @@ class IntrospectiveShaping(_ShapingBase):
             self.similarity = similarity
         self.recorder = recorder
         self.potential = potential
+        self._settings["rho"] = None  # the potential's own
         P = queue.population if queue is not None else getattr(potential, "population", None)
         self.__dict__["_dims"] = {"population": P, "obs_dim": self._settings["obs_dim"], "n_actions": int(n_actions),
                                   "batch_size": None}
@@ -438,14 +439,15 @@ class IntrospectiveShaping(_ShapingBase):
     # ------------------------------------------------------------ settings
     @property
     def rho(self) -> float | Tensor:
-        return self.potential.rho if self.potential is not None else self._settings["rho"]
+        """ρ as set: a float, or the potential's ``[P]`` tensor where one was set (or came with it)."""
+        r = self._settings["rho"]
+        return self.potential.rho if r is None else r
 
     @rho.setter
     def rho(self, value: float | Tensor) -> None:
         if self.potential is not None:
             self.potential.rho = value
-        else:
-            self._settings["rho"] = float(value)
+        self._settings["rho"] = value if isinstance(value, Tensor) else float(value)
 
     @property
     def sigma(self) -> Tensor | None:

@@ -228,7 +228,11 @@ def test_save_refuses_what_could_not_be_loaded_back(tmp_path):
     assert os.listdir(tmp_path) == ["checkpoint.pt"]
 
 
-def test_tile_run_checkpoint_loads_back_exactly_and_resumes(tmp_path, cfg_factory, monkeypatch):
+@pytest.mark.parametrize("schedule", [[], ["shaping.rho_schedule=linear", "shaping.rho_decay_episodes=9"]],
+                         ids=["constant_rho", "linear_rho"])
+def test_tile_run_checkpoint_loads_back_exactly_and_resumes(tmp_path, cfg_factory, monkeypatch, schedule):
+    """With a ρ schedule too: ρ is not saved but remade from the saved episode counts, so the
+    in-flight episodes' shaped returns go on with the ρ they had."""
     import copy
 
     import numpy as np
@@ -237,7 +241,8 @@ def test_tile_run_checkpoint_loads_back_exactly_and_resumes(tmp_path, cfg_factor
     from introspective_dqn.runners.q_lambda import train_q_lambda
 
     args = ["population=3", "seed=7", "train.episodes=12", "shaping=introspective", "shaping.capacity=200",
-            "logging.progress=false", "logging.tensorboard=false", "logging.log_every=50"]
+            "logging.progress=false", "logging.tensorboard=false", "logging.log_every=50", "agent.backend=torch",
+            *schedule]
     ref, run = tmp_path / "ref", tmp_path / "run"
     train_q_lambda(cfg_factory(*args), str(ref))
     saved = []
@@ -253,6 +258,7 @@ def test_tile_run_checkpoint_loads_back_exactly_and_resumes(tmp_path, cfg_factor
     ckpt = load_checkpoint(str(run))
     identical(saved[-1], ckpt)  # the learner gets back exactly what it saved
     assert type(ckpt["episodes"]["count"]) is np.ndarray and type(ckpt["parts"]["env"]["state"]) is np.ndarray
+    assert "rho" not in ckpt["parts"]  # ρ's one owner is the schedule
     train_q_lambda(cfg_factory(*args), str(run))
     assert rows(run / "metrics.csv") == rows(ref / "metrics.csv")
 

@@ -110,6 +110,7 @@ def test_rho_runtime_float_and_tensor():
     obs, action = torch.randn(3, 4, 3), torch.randint(0, 3, (3, 4))
     base = pot.phi(obs, action)
     pot.rho = 0.5
+    assert pot.rho.shape == (3,) and pot.rho.dtype == torch.float32  # always each member's, [P]
     np.testing.assert_allclose(pot.phi(obs, action).numpy(), 0.5 * base.numpy(), rtol=1e-6)
     pot.rho = torch.tensor([1.0, 2.0, 3.0])
     np.testing.assert_allclose(

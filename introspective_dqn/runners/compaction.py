@@ -126,15 +126,6 @@ class LiveBatch:
             return out
         return x.new_zeros((self.P, *x.shape[1:])).index_copy_(0, self._rows.to(x.device), x)
 
-    def full_rho(self, rho, home_rho):
-        """The batch's ρ (a float or its rows' values) for the whole population: ``home_rho`` (the
-        full population's, a float or ``[P]``) with the batch's rows replaced."""
-        if not self.shrunk or not isinstance(rho, torch.Tensor):
-            return rho
-        full = home_rho.clone() if isinstance(home_rho, torch.Tensor) else torch.full((self.P,), float(home_rho))
-        full[self._rows] = rho.to(full.device, full.dtype)
-        return full
-
     def should_shrink(self, retired: np.ndarray) -> bool:
         """True when at most half of the batch's rows are members still training (and some are)."""
         n_live = int((~retired[self.live]).sum())

@@ -99,15 +99,17 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     # trajectory ids of this process start at traj_base (unique across resumes, SliceSampler reads them)
     loop = {"steps_seen": 0, "collected": 0, "t_sampling": 0.0, "t_training": 0.0, "traj_next": 0}
     ctx.track_module("learner", learner)
-    ctx.track("shaping", lambda: shaping_state(queue, potential, similarity,
+    ctx.track("shaping", lambda: shaping_state(queue, similarity,
                                                snapshot_net.state_dict() if snapshot_net is not None else None),
-              lambda st: restore_shaping(st, queue, potential, similarity,
+              lambda st: restore_shaping(st, queue, similarity,
                                          snapshot_net.load_state_dict if snapshot_net is not None else None))
     ctx.track("rng", lambda: rng_state(vec.envs), lambda st: None)
     ctx.track("loop", lambda: dict(loop), loop.update)
     ctx.watch(queue=queue, potential=potential, similarity=similarity)
+    rho_schedule = RhoSchedule.of(cfg)
     if ctx.resuming:
         ctx.restore()
+        rho_schedule.step(potential, ctx.episodes.count, dev)  # ρ after the saved episode counts
         restore_rng(ctx.saved("rng"), vec.envs, process=False)
         print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']}, episode "
               f"{int(ctx.episodes.count[0])} (the in-flight episode restarts from a fresh start state)")
@@ -115,7 +117,6 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
     tally = EpisodeTally(1)  # the episode in flight restarts on a resume (the collector's env is new)
     tally.restart(loop["steps_seen"])
 
-    rho_schedule = RhoSchedule.of(cfg)
 
     def episode_end(members, lengths, returns, shaped, step):
         ctx.episodes.end(members, lengths, returns, shaped, step, step=step)

@@ -131,15 +131,16 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
 
     loop = {"collected": 0, "t_sampling": 0.0, "t_training": 0.0}
     ctx.track_module("learner", learner)
-    ctx.track("shaping", lambda: shaping_state(queue, potential, similarity, None if snapshot is None else
+    ctx.track("shaping", lambda: shaping_state(queue, similarity, None if snapshot is None else
                                                snapshot.flatten_keys(".").to_dict()),
-              lambda st: restore_shaping(st, queue, potential, similarity, None if snapshot is None else
+              lambda st: restore_shaping(st, queue, similarity, None if snapshot is None else
                                          lambda d: snapshot.update_(TensorDict(d, [P]).unflatten_keys("."))))
     ctx.track("env", vec.get_state, lambda st: None)
     ctx.track("loop", lambda: dict(loop), loop.update)
     ctx.watch(queue=queue, potential=potential, similarity=similarity)
     if ctx.resuming:
         ctx.restore()
+        rho_schedule.step(potential, ctx.episodes.count, dev)  # ρ after the saved episode counts
         vec.set_state(ctx.saved("env"))  # the members' generators; in-flight episodes restart
         tally.restart(loop["collected"])
         print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']} per member "

@@ -73,10 +73,12 @@ def batch_parts(cfg: Config, env, n_actions: int, obs_dim: int, dev: torch.devic
     return {k: v for k, v in parts.items() if v is not None}, potential, sub, cfg.shaping.f_gamma(gamma)
 
 
-def resume(ctx: RunContext, env, agent, tally, recorder, potential, snapshot_env: bool, dev) -> tuple:
+def resume(ctx: RunContext, env, agent, tally, recorder, potential, snapshot_env: bool, dev, rho_of) -> tuple:
     """Restore every part from the checkpoint; returns the loop's ``(obs, idx, action, phi)``.  On
-    CartPole the run continues bit for bit; on Mario every in-flight episode restarts."""
+    CartPole the run continues bit for bit; on Mario every in-flight episode restarts.  ``rho_of(potential)``
+    sets ρ after the saved episode counts (ρ is not saved)."""
     ctx.restore()
+    rho_of(potential)  # ρ after the saved episode counts
     if snapshot_env:
         env.set_state(ctx.saved("env"))
         obs, action, phi = (ctx.saved("loop")[k] for k in ("obs", "action", "phi"))
@@ -144,14 +146,10 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     if queue is not None:
         ctx.track_module("queue", queue)
         ctx.track_module("recorder", recorder)
-    if potential is not None:  # the batch's ρ, its rows put into the full population's
-        home_potential = potential
-        ctx.track("rho", lambda: batch.full_rho(potential.rho, home_potential.rho),
-                  lambda r: setattr(home_potential, "rho", r))
     ctx.track("loop", loop_state, lambda s: None)
     ctx.watch(queue=queue)
     if ctx.resuming:
-        obs, idx, action, phi = resume(ctx, env, agent, tally, recorder, potential, snapshot_env, dev)
+        obs, idx, action, phi = resume(ctx, env, agent, tally, recorder, potential, snapshot_env, dev, rho_of)
 
     retired = Retirement(env, ctx.episodes, dev)  # members past train.episodes (module docstring)
     due = cfg.train.compact and batch.should_shrink(retired.mask)  # the batch shrinks at this step's end

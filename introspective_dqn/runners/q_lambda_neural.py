@@ -67,14 +67,15 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
     tally = EpisodeTally(P)
 
     ctx.track_module("agent", agent)
-    ctx.track("shaping", lambda: shaping_state(queue, potential, similarity,
+    ctx.track("shaping", lambda: shaping_state(queue, similarity,
                                                snapshot.state_dict() if snapshot is not None else None),
-              lambda st: restore_shaping(st, queue, potential, similarity,
+              lambda st: restore_shaping(st, queue, similarity,
                                          snapshot.load_state_dict if snapshot is not None else None))
     ctx.track("rng", lambda: rng_state(vec.envs), lambda st: restore_rng(st, vec.envs))
     ctx.watch(queue=queue, potential=potential, similarity=similarity)
     if ctx.resuming:
         ctx.restore()
+        rho_schedule.step(potential, ctx.episodes.count, cpu)  # ρ after the saved episode counts
         tally.restart(agent.t)  # the in-flight episodes restart below
         print(f"resuming {out_dir} from its checkpoint at frame {agent.t} (env steps per member), episode "
               f"{int(ctx.episodes.count.min())} of every member (in-flight episodes restart from a fresh start state)")

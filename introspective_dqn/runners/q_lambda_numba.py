@@ -25,7 +25,7 @@ import torch
 
 from introspective_dqn.config import Config, ConfigError
 from introspective_dqn.envs.cartpole import PopulationCartPole
-from introspective_dqn.factories import Members, make_env, make_qfunction, make_shaping
+from introspective_dqn.factories import Members, RhoSchedule, make_env, make_qfunction, make_shaping
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.potential import DemonstrationPotential, QueuePotential
 from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
@@ -279,13 +279,12 @@ def train_q_lambda_numba(cfg: Config, out_dir: str, stop_after: int | None = Non
     if queue is not None:
         ctx.track_module("queue", queue)
         ctx.track_module("recorder", recorder)
-    if potential is not None:
-        ctx.track("rho", lambda: potential.rho, lambda r: setattr(potential, "rho", r))
     ctx.track("loop", loop_state, lambda s: None)
     ctx.before_snapshot(sync)
     ctx.watch(queue=queue)
     if ctx.resuming:
         ctx.restore()
+        RhoSchedule.of(cfg, members).step(potential, ctx.episodes.count, dev)  # ρ after the saved counts
         env.set_state(ctx.saved("env"))
         saved = ctx.saved("loop")
         obs.copy_(saved["obs"])
