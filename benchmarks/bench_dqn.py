@@ -69,9 +69,9 @@ def phi_query_floor(P: int, capacity: int, rows: int, dim: int, n_actions: int =
     through the project's own log-domain path (``QueuePotential.phi``), best of 5 rounds.  With
     ``dim`` the penultimate width this is the embedding query's ``[P, rows, dim+1+A] x [P, dim+1+A, C]``
     GEMM and its max (the entries' embeddings cached), without the embedding of the queries."""
-    from introspective_dqn.potential import QueuePotential
-    from introspective_dqn.queue import ExperienceQueue
-    from introspective_dqn.similarity import GaussianSimilarity
+    from introspective_dqn.core.potential import QueuePotential
+    from introspective_dqn.core.queue import ExperienceQueue
+    from introspective_dqn.core.similarity import GaussianSimilarity
 
     g = torch.Generator().manual_seed(0)
     queue = ExperienceQueue(capacity, dim, population=P)

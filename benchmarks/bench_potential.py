@@ -32,9 +32,9 @@ import time
 
 import torch
 
-from introspective_dqn.potential import QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.similarity import GaussianSimilarity
+from introspective_dqn.core.potential import QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.similarity import GaussianSimilarity
 
 CAPACITIES = (1_000, 10_000, 100_000)
 POPULATIONS = (1, 32)

@@ -34,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_q_lambda import whole_run  # noqa: E402
 
-from introspective_dqn import potential as potential_mod  # noqa: E402
-from introspective_dqn import shaping as shaping_mod  # noqa: E402
+from introspective_dqn.core import potential as potential_mod  # noqa: E402
+from introspective_dqn.core import shaping as shaping_mod  # noqa: E402
 
 DEMOS = Path(__file__).resolve().parents[1] / "data" / "demos" / "cartpole_10.npz"
 

@@ -4,7 +4,7 @@ The top of the layering: command line → runners (:mod:`introspective_dqn.runne
 learners, envs, shaping → the paper core.  This module owns what only a command line
 has: the Hydra entry point and turning configuration and input errors into one line on
 stderr and exit status 2 (nothing already written is lost); the run-directory policy
-(``resume``, ``overwrite``) and the run's report are :mod:`introspective_dqn.rundir`'s,
+(``resume``, ``overwrite``) and the run's report are :mod:`introspective_dqn.runners.rundir`'s,
 shared with the population launcher (``hydra_plugins/introspective_population_launcher``).
 No other module imports this one.
 """
@@ -21,8 +21,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from introspective_dqn.config import ConfigError, UserError, register_configs, to_object
-from introspective_dqn.rundir import check_out_dir, prepare_run_dir, report
 from introspective_dqn.runners import run_training
+from introspective_dqn.runners.rundir import check_out_dir, prepare_run_dir, report
 
 register_configs()
 

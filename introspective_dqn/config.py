@@ -8,8 +8,8 @@ composing, and :func:`to_object` (``OmegaConf.to_object``) runs each schema's
 
 One config group per module: ``env`` (``introspective_dqn.envs``), ``agent``
 (``introspective_dqn.learners``), ``qfunction`` (``introspective_dqn.qfunctions``),
-``shaping`` (``introspective_dqn.shaping`` / ``potential`` / ``queue``) and
-``similarity`` (``introspective_dqn.similarity``).  The rules between groups (which learner
+``shaping`` (``introspective_dqn.core.shaping`` / ``potential`` / ``queue``) and
+``similarity`` (``introspective_dqn.core.similarity``).  The rules between groups (which learner
 takes which Q-function, what needs demos, where SIL and ``shaping.shape_at`` run, ...) are all in
 :func:`check_combination`, which every run passes before it builds anything.
 """

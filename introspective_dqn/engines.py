@@ -74,7 +74,7 @@ def train_group(jobs: list[tuple[Any, str]], group_dir: str | None, cwd: str | N
     A group with no checkpoint yet starts afresh: rows and TensorBoard events that an earlier,
     lost attempt of it left behind are removed first, so a retried group never duplicates rows
     (the launcher has already refused a run directory holding rows of some other run)."""
-    from introspective_dqn.checkpoint import checkpoint_path
+    from introspective_dqn.runners.checkpoint import checkpoint_path
     from introspective_dqn.runners.harness import defer_stop_signals
 
     undo = defer_stop_signals()  # a signal during the start-up stops the run at its first step

@@ -16,25 +16,25 @@ import numpy as np
 import torch
 
 from introspective_dqn.config import Config, ConfigError, UserError
-from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos
-from introspective_dqn.envs import ENV_IDS, worst_return
-from introspective_dqn.envs.classic import POPULATION_ENVS, make_population_env
-from introspective_dqn.envs.delay import with_reward_delay
-from introspective_dqn.potential import (
+from introspective_dqn.core.demos import DemoFormatError, Demonstrations, load_demos
+from introspective_dqn.core.potential import (
     DemonstrationPotential,
     EmbeddingQueuePotential,
     Potential,
     QueuePotential,
 )
-from introspective_dqn.qfunctions.tile import LinearQ, OneHotCoder, TileCoder
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.shaping import IntrospectionRecorder
-from introspective_dqn.similarity import (
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.shaping import IntrospectionRecorder
+from introspective_dqn.core.similarity import (
     EmbeddingSimilarity,
     GaussianSimilarity,
     Similarity,
     TileSimilarity,
 )
+from introspective_dqn.envs import ENV_IDS, worst_return
+from introspective_dqn.envs.classic import POPULATION_ENVS, make_population_env
+from introspective_dqn.envs.delay import with_reward_delay
+from introspective_dqn.qfunctions.tile import LinearQ, OneHotCoder, TileCoder
 
 __all__ = ["make_env", "make_tile_coder", "make_qfunction", "make_q_network", "make_similarity", "make_shaping",
            "load_demos_for", "RhoSchedule", "Members", "q_floor_of"]
@@ -196,8 +196,8 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
     """The potential (and, for introspection, the queue and episode recorder) of ``cfg.shaping``.
 
     ``similarity`` overrides the one ``cfg.similarity`` names (the neural learners pass their
-    :class:`~introspective_dqn.similarity.EmbeddingSimilarity`, which gets an
-    :class:`~introspective_dqn.potential.EmbeddingQueuePotential`).  ``members``: the members'
+    :class:`~introspective_dqn.core.similarity.EmbeddingSimilarity`, which gets an
+    :class:`~introspective_dqn.core.potential.EmbeddingQueuePotential`).  ``members``: the members'
     own ρ (and schedule keys), σ, time limits and whether demos seed their queues; ``gamma`` is
     then a float or the members' ``[P]`` γ.  Self-imitation (``agent.sil_weight > 0``) needs the
     queue and recorder without a potential too: with ``shaping=none`` they come without one.
@@ -229,7 +229,7 @@ def make_shaping(cfg: Config, obs_dim: int, n_actions: int, gamma: float | torch
 
 
 def q_floor_of(cfg: Config, gamma: float | torch.Tensor, members: Members | None = None):
-    """``shaping.q_floor`` as :class:`~introspective_dqn.potential.QueuePotential` takes it: ``"none"``,
+    """``shaping.q_floor`` as :class:`~introspective_dqn.core.potential.QueuePotential` takes it: ``"none"``,
     ``"queue_min"``, or for ``env_min`` the worst return the env allows
     (:func:`~introspective_dqn.envs.worst_return`; ``gamma`` a float or the members' ``[P]`` γ and
     ``members`` their own time limits and reward delays: a ``[P]`` float64 floor where they differ)."""

@@ -49,10 +49,10 @@ from torchrl.data import Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Compose, Transform, TransformedEnv
 
-from introspective_dqn.potential import QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
-from introspective_dqn.similarity import EmbeddingSimilarity, GaussianSimilarity
+from introspective_dqn.core.potential import QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.shaping import IntrospectionRecorder, shaping_reward
+from introspective_dqn.core.similarity import EmbeddingSimilarity, GaussianSimilarity
 
 __all__ = ["IntrospectiveShaping", "BatchIntrospectiveShaping", "taken_shaping", "TakenShapingStream"]
 
@@ -74,7 +74,7 @@ class _ShapingBase(Transform):
 
     Args:
         potential: ``phi(obs [P, B, d], action [P, B]) -> [P, B]``, e.g. a
-            :class:`~introspective_dqn.potential.QueuePotential` over ``recorder.queue``.
+            :class:`~introspective_dqn.core.potential.QueuePotential` over ``recorder.queue``.
         recorder: the episode recorder feeding the queue (None: the potential is
             static, e.g. RLfD).
         gamma: discount of F.
@@ -246,9 +246,9 @@ class IntrospectiveShaping(_ShapingBase):
 
     Append it to the env: it reads the observation size, the number of actions, the batch shape
     (one queue row per sub-env) and a default σ from the specs of the env it is appended to, and
-    builds its queue (:class:`~introspective_dqn.queue.ExperienceQueue`), recorder
-    (:class:`~introspective_dqn.shaping.IntrospectionRecorder`), similarity (eq. 1) and potential
-    (:class:`~introspective_dqn.potential.QueuePotential`) there.  They are submodules, so
+    builds its queue (:class:`~introspective_dqn.core.queue.ExperienceQueue`), recorder
+    (:class:`~introspective_dqn.core.shaping.IntrospectionRecorder`), similarity (eq. 1) and potential
+    (:class:`~introspective_dqn.core.potential.QueuePotential`) there.  They are submodules, so
     ``state_dict()`` / ``load_state_dict()`` (of the transform, the env or a ``Collector``),
     TorchRL's ``Checkpoint`` and ``env.to(device)`` carry the queue and the episode in flight;
     ``clone()`` shares them (as TorchRL's clones share buffers), ``copy.deepcopy`` copies them.
@@ -866,7 +866,7 @@ class BatchIntrospectiveShaping(_ShapingBase):
     between its k-th and (k+1)-th episode end in the batch; round 0 is one Φ query of all
     members' T steps, round k > 0 one query of the members with steps in it (whose queues just
     changed; ``phi_rows``), each with one
-    :meth:`~introspective_dqn.shaping.IntrospectionRecorder.record_steps` and one
+    :meth:`~introspective_dqn.core.shaping.IntrospectionRecorder.record_steps` and one
     ``end_episodes``.  A batch with no episode end is one round, so the Python loop runs
     over episode ends (usually 0-2 per batch), never over steps, and the queue's keys are
     read once per round instead of once per step (measured in ``benchmarks/bench_dqn.py``).

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from introspective_dqn import stats as st
+from introspective_dqn.analysis import stats as st
 
 #: condition-label keys shown as columns (short name, override key)
 KEYS = (

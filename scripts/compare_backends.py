@@ -32,8 +32,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from introspective_dqn.analysis.stats import bootstrap_ci, welch_test  # noqa: E402
 from introspective_dqn.analyze import condition_label, find_jobs, read_metrics, read_overrides  # noqa: E402
-from introspective_dqn.stats import bootstrap_ci, welch_test  # noqa: E402
 
 IGNORE = ("experiment", "agent.backend", "train.episodes", "hydra.sweep.dir", "logging.tensorboard")
 

@@ -6,7 +6,7 @@
 CleanRL and the SB3 zoo report DQN's episodic return "at N steps": the return of the episodes
 that end around step N. Here, per seed: the mean return of the episodes that end in
 ``(N - window, N]`` env steps; then mean ± std over seeds, a 95 % percentile-bootstrap CI and a
-Welch t-test against the baseline condition (``introspective_dqn.stats``). Conditions are
+Welch t-test against the baseline condition (``introspective_dqn.analysis.stats``). Conditions are
 labelled as ``introspective_dqn.analyze`` labels them (the overrides minus the seed).
 """
 
@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from introspective_dqn.analysis.stats import bootstrap_ci, welch_test
 from introspective_dqn.analyze import load_sweep
-from introspective_dqn.stats import bootstrap_ci, welch_test
 
 
 def _p(p: float) -> str:

@@ -17,8 +17,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.qfunctions.mlp import MLPQ
+from introspective_dqn.runners.checkpoint import load_checkpoint
 
 
 def main(argv=None) -> int:

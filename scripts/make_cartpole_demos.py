@@ -35,7 +35,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from introspective_dqn.demos import load_demos, save_demos
+from introspective_dqn.core.demos import load_demos, save_demos
 
 K_TH, K_OM, K_X, K_V = 10.0, 1.5, 0.05, 0.025
 EPS = 0.3

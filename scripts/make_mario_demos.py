@@ -21,7 +21,7 @@ or reaches the flag (episodes truncated at ``--max-steps`` are discarded: the de
 assumes every episode ends in an end state). The first ``--episodes`` episodes whose score
 (the sum of the env's reward) lies in [--low, --high] are kept and saved in the project's
 demo format (docs/demo-format.md) as a compressed npz, then validated with
-``introspective_dqn.demos.load_demos``.
+``introspective_dqn.core.demos.load_demos``.
 
     .venv/bin/python scripts/make_mario_demos.py            # writes data/demos/mario_1-1_20.npz
 """
@@ -166,9 +166,9 @@ def main(argv=None) -> int:
     np.savez_compressed(args.out + ".tmp.npz", **arrays)
     os.replace(args.out + ".tmp.npz", args.out)
     try:
-        from introspective_dqn.demos import load_demos
+        from introspective_dqn.core.demos import load_demos
     except ImportError:
-        print("introspective_dqn.demos not available: file not validated by load_demos")
+        print("introspective_dqn.core.demos not available: file not validated by load_demos")
     else:
         d = load_demos(args.out, obs_dim=27, n_actions=N_ACTIONS, env_id=ENV_ID)
         assert d.n_episodes == args.episodes

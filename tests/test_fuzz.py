@@ -10,11 +10,11 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from introspective_dqn.demos import DemoFormatError, load_demos, save_demos
-from introspective_dqn.potential import DemonstrationPotential, QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.returns import monte_carlo_returns
-from introspective_dqn.similarity import GaussianSimilarity
+from introspective_dqn.core.demos import DemoFormatError, load_demos, save_demos
+from introspective_dqn.core.potential import DemonstrationPotential, QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.returns import monte_carlo_returns
+from introspective_dqn.core.similarity import GaussianSimilarity
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -3,8 +3,12 @@
 Read from the source (``ast``), counting imports inside functions too:
 
 * no import cycle among the package's modules;
-* no module imports the command-line modules (``introspective_dqn.cli``, ``.train``);
-* the paper core (queue, returns, similarity, potential, shaping, rng) imports nothing above it;
+* no module imports the command-line modules (``introspective_dqn.cli``, ``.train``, and the
+  public faces ``.analyze`` and ``.showcase``);
+* the paper core (``introspective_dqn.core``: queue, returns, similarity, potential, shaping,
+  rng, demos) imports nothing outside it;
+* the analysis side (``introspective_dqn.analysis``) imports nothing outside it, so it reads
+  rows without the training code;
 * no function is longer than 150 lines (each loop reads top to bottom on about a screen or two).
 """
 
@@ -12,8 +16,8 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "introspective_dqn"
-CORE = {"queue", "returns", "similarity", "potential", "shaping", "rng"}
-CLI = {"introspective_dqn.cli", "introspective_dqn.train"}
+CORE = {"queue", "returns", "similarity", "potential", "shaping", "rng", "demos"}
+CLI = {"introspective_dqn.cli", "introspective_dqn.train", "introspective_dqn.analyze", "introspective_dqn.showcase"}
 
 
 def module_name(path: Path) -> str:
@@ -86,11 +90,19 @@ def test_nothing_imports_the_command_line():
 
 
 def test_the_paper_core_imports_only_the_core():
+    g = graph()
+    core = {n for n in g if n.startswith("introspective_dqn.core.")}
+    assert {n.split(".")[2] for n in core} == CORE  # the folder holds the paper's concepts, no more
+    for name in core:
+        outside = {d for d in g[name] if not d.startswith("introspective_dqn.core")}
+        assert not outside, f"{name} (paper core) imports {outside}"
+
+
+def test_the_analysis_side_imports_only_itself():
     for name, deps in graph().items():
-        short = name.rpartition(".")[2]
-        if name.count(".") == 1 and short in CORE:
-            above = {d for d in deps if d.rpartition(".")[2] not in CORE}
-            assert not above, f"{name} (paper core) imports {above}"
+        if name.startswith("introspective_dqn.analysis"):
+            outside = {d for d in deps if not d.startswith("introspective_dqn.analysis")}
+            assert not outside, f"{name} (analysis) imports {outside}"
 
 
 def test_no_function_longer_than_150_lines():

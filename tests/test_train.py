@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from introspective_dqn.monitor import METRIC_COLUMNS
+from introspective_dqn.runners.monitor import METRIC_COLUMNS
 from introspective_dqn.runners.q_lambda import train_q_lambda
 
 ROOT = Path(__file__).resolve().parents[1]

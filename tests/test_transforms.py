@@ -13,12 +13,12 @@ from torchrl.envs.utils import check_env_specs
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
+from introspective_dqn.core.potential import QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.returns import monte_carlo_returns
+from introspective_dqn.core.shaping import IntrospectionRecorder, shaping_reward
+from introspective_dqn.core.similarity import GaussianSimilarity
 from introspective_dqn.envs.torchrl_env import make_torchrl_env
-from introspective_dqn.potential import QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.returns import monte_carlo_returns
-from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
-from introspective_dqn.similarity import GaussianSimilarity
 from introspective_dqn.transforms import IntrospectiveShaping, TakenShapingStream, taken_shaping
 
 SIGMA = torch.tensor([0.48, 0.6, 0.0419, 0.7])

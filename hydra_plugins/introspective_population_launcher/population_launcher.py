@@ -235,7 +235,7 @@ class PopulationLauncher(Launcher):
 
     def _run(self, groups, returns) -> None:
         """Train the groups on the engine and fill in their jobs' returns."""
-        from introspective_dqn.rundir import report
+        from introspective_dqn.runners.rundir import report
 
         objective = OmegaConf.select(self.config, "objective")
 
@@ -276,7 +276,7 @@ class _Prepare:
 
     def __call__(self, dcfg: DictConfig):
         from introspective_dqn.config import to_object
-        from introspective_dqn.rundir import check_out_dir, prepare_run_dir
+        from introspective_dqn.runners.rundir import check_out_dir, prepare_run_dir
 
         cfg = to_object(dcfg)
         out_dir = HydraConfig.get().runtime.output_dir

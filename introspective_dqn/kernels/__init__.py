@@ -7,12 +7,12 @@ the equation or the algorithm line it implements.  The torch code stays the read
 =========================  ==========================================  ==============================
 kernel module              torch twin                                  paper
 =========================  ==========================================  ==============================
-``kernels.rng``            :mod:`introspective_dqn.rng`                (plumbing: counter-based RNG)
+``kernels.rng``            :mod:`introspective_dqn.core.rng`                (plumbing: counter-based RNG)
 ``kernels.tile``           :mod:`introspective_dqn.qfunctions.tile`    §4.1 tile coding, linear Q
 ``kernels.q_lambda``       :mod:`introspective_dqn.learners.q_lambda`  Alg. 1 lines 7, 12, 13
-``kernels.returns``        :mod:`introspective_dqn.returns`            eq. 3, Alg. 1 lines 18–21
-``kernels.queue``          :mod:`introspective_dqn.queue`              Alg. 2 FILTER
-``kernels.potential``      :mod:`introspective_dqn.potential`          eqs. 1, 2, 4
+``kernels.returns``        :mod:`introspective_dqn.core.returns`            eq. 3, Alg. 1 lines 18–21
+``kernels.queue``          :mod:`introspective_dqn.core.queue`              Alg. 2 FILTER
+``kernels.potential``      :mod:`introspective_dqn.core.potential`          eqs. 1, 2, 4
 ``kernels.cartpole``       :mod:`introspective_dqn.envs.cartpole`      §4.1 (gymnasium's physics)
 ``kernels.fused``          :mod:`introspective_dqn.runners.q_lambda`   Alg. 1, the whole step
 =========================  ==========================================  ==============================

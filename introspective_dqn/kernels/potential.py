@@ -1,6 +1,6 @@
-"""The potentials Φ(s, a), compiled: twins of :class:`~introspective_dqn.potential.QueuePotential`
-(eq. 4, both readings) and :class:`~introspective_dqn.potential.DemonstrationPotential` (eq. 2), with
-the Gaussian g of eq. 1 (:class:`~introspective_dqn.similarity.GaussianSimilarity`, diagonal σ).
+"""The potentials Φ(s, a), compiled: twins of :class:`~introspective_dqn.core.potential.QueuePotential`
+(eq. 4, both readings) and :class:`~introspective_dqn.core.potential.DemonstrationPotential` (eq. 2), with
+the Gaussian g of eq. 1 (:class:`~introspective_dqn.core.similarity.GaussianSimilarity`, diagonal σ).
 
 A member's keys are kept as a structure of arrays, rewritten only at the slots FILTER wrote:
 the whitened states ``kx [P, d, C]`` (``s · (1/σ)``, the same float32 multiply as the torch
@@ -10,7 +10,7 @@ action ``klog [P, A, C]`` = ``log q`` where the entry holds that action and q > 
 
 * ``max_product`` (eq. 4 as printed) with every q ≥ 0: the log-domain max
   ``Φ = ρ exp(max_i (log q_i − |x_w − y_w,i|²/2))`` — one ``exp`` per query, the identity the
-  torch fast path uses (module docstring of :mod:`introspective_dqn.potential`); the fused loop
+  torch fast path uses (module docstring of :mod:`introspective_dqn.core.potential`); the fused loop
   takes it over per-action lists of the entries (:func:`log_phi`, bitwise the same value);
 * ``max_product`` with a q < 0 in the member's queue: ``max_i g_i q_i`` over the matching entries,
   g flushed to 0 below e^−80 as the torch kernel does;

@@ -1,9 +1,9 @@
 """Algorithm 2 FILTER into one member's fixed-capacity priority queue, compiled: the twin of
-:meth:`~introspective_dqn.queue.ExperienceQueue.insert_rows`.
+:meth:`~introspective_dqn.core.queue.ExperienceQueue.insert_rows`.
 
 The queue keeps the top ``C`` of everything ever offered under FILTER's total order, "higher q
 first, and among equal q the earlier-offered item first", encoded in the same exact int64 rank
-key as :func:`~introspective_dqn.queue.rank_key`.  The top-``C`` set of a total order does not
+key as :func:`~introspective_dqn.core.queue.rank_key`.  The top-``C`` set of a total order does not
 depend on the order in which items are merged, so the kernel merges an episode in descending key
 order against a binary min-heap of the stored keys: ``O(C + N log N)`` per episode instead of a
 scan of the queue per item.  A kept item is written into the slot it evicts, or into the lowest
@@ -28,7 +28,7 @@ _LOW32 = np.int64(2**32 - 1)
 
 @njit(inline="always")
 def rank_key(q_bits, stamp):
-    """Twin of :func:`~introspective_dqn.queue.rank_key` for a valid entry; ``q_bits``: the int32
+    """Twin of :func:`~introspective_dqn.core.queue.rank_key` for a valid entry; ``q_bits``: the int32
     bit pattern of ``q + 0.0``."""
     ordered = q_bits ^ ((q_bits >> 31) & 0x7FFFFFFF)
     low = _LOW32 - stamp
@@ -133,7 +133,7 @@ def filter_insert(qobs, qaction, qq, qvalid, qsource, qstamp, qrank, size, next_
                   obs, action, q, n, scratch_q, scratch_key, heap_key, heap_slot, written):
     """Offer the ``n`` items ``(obs [≥n, d], action [≥n], q [≥n])`` of member ``p``'s episode, in
     order, to its queue (Alg. 2 lines 2–8); the queue buffers are the ``[P, C, …]`` arrays of an
-    :class:`~introspective_dqn.queue.ExperienceQueue`.  Returns how many slots were written; their
+    :class:`~introspective_dqn.core.queue.ExperienceQueue`.  Returns how many slots were written; their
     indices are ``written[:count]``.  ``scratch_q [≥n]`` float32, ``scratch_key [≥n]`` int64,
     ``heap_key``, ``heap_slot``, ``written`` ``[≥C]`` int64 are work space."""
     if n == 0:

@@ -1,5 +1,5 @@
 """Monte Carlo returns of a finished episode (paper §3.1 eq. 3, Alg. 1 lines 18–21), compiled:
-the twin of :func:`~introspective_dqn.returns.reward_to_go` as the recorder calls it.
+the twin of :func:`~introspective_dqn.core.returns.reward_to_go` as the recorder calls it.
 
 ``q_t = Σ_{k ≥ t} γ^(k−t) r_k`` in float64, cast to float32.  γ = 1 is a reversed cumulative sum;
 any other γ the same log-depth doubling scan as the torch code (``q_t += γ^(2^j) q_{t+2^j}``, the

@@ -1,4 +1,4 @@
-"""Counter-based random numbers, compiled: the twin of :mod:`introspective_dqn.rng`.
+"""Counter-based random numbers, compiled: the twin of :mod:`introspective_dqn.core.rng`.
 
 A uniform is a pure function of (member key, counter, lane): Thomas Mueller's 32-bit mixer in
 two keyed rounds, on int64 values holding uint32, exactly as the torch ops compute it, so both

@@ -33,12 +33,12 @@ replay indices, and ε-greedy acting with per-member streams.
 Shared counters (all members advance in lockstep): the update count (target syncs, Adam's
 step), the frames collected per member (ε's linear schedule, as ``EGreedyModule``'s), and the
 act and replay counters of the random streams.  Member k's random numbers are
-:mod:`introspective_dqn.rng` streams keyed by its seed alone, so member k's replay indices and
+:mod:`introspective_dqn.core.rng` streams keyed by its seed alone, so member k's replay indices and
 ε-greedy draws do not depend on the other members or on P.
 
 Self-imitation (Oh et al. 2018; ``agent.sil_weight`` = w > 0, docs/deviations.md): with a queue
 attached (:attr:`PopulationDQNLearner.sil_queue`, the members' introspective
-:class:`~introspective_dqn.queue.ExperienceQueue`), each gradient step adds to L_k
+:class:`~introspective_dqn.core.queue.ExperienceQueue`), each gradient step adds to L_k
 
     w · (1/B) Σ_j ½ · max(R_j − Q(s_j, a_j; θ_k), 0)²
 
@@ -65,7 +65,7 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
-from introspective_dqn import rng
+from introspective_dqn.core import rng
 from introspective_dqn.learners.q_lambda import draw_exploration, epsilon_greedy
 from introspective_dqn.qfunctions.mlp import MLPQ
 

@@ -10,7 +10,7 @@ Implements the online update of Algorithm 1, line 13, with eligibility traces:
 * **Watkins' cut**: when the next action a_{t+1} is exploratory (its Q is below
   the max), all traces are zeroed after the update; so they are at episode end.
 * **Terminal** steps do not bootstrap; a time-limit truncation does.
-* **F** is the shaping term (``introspective_dqn.shaping.shaping_reward``); zero
+* **F** is the shaping term (``introspective_dqn.core.shaping.shaping_reward``); zero
   for plain Q(λ).
 
 Truncated trace (deviation, see ``docs/deviations.md``).  A dense trace over
@@ -45,7 +45,7 @@ at counter t), and takes a semi-gradient step on ½ · max(R − Q(s_d, a_d), 0)
 cast to float32 as the TD step's.  Nothing moves where R ≤ Q(s_d, a_d), for a member with an
 empty queue, w = 0 or a skipped step; with w = 0 for every member nothing is drawn at all.
 
-Random numbers (ε-greedy, tie-breaking) come from :mod:`introspective_dqn.rng`
+Random numbers (ε-greedy, tie-breaking) come from :mod:`introspective_dqn.core.rng`
 keyed by the member's seed and its own step count, so a member's run does not
 depend on the population around it.
 
@@ -76,7 +76,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from introspective_dqn import rng
+from introspective_dqn.core import rng
 from introspective_dqn.qfunctions.tile import LinearQ
 
 
@@ -370,7 +370,7 @@ class WatkinsQLambda(nn.Module):
         return chunk[:, i:i + 1]
 
     def set_sil_queue(self, queue) -> None:
-        """Self-imitate from ``queue`` (an :class:`~introspective_dqn.queue.ExperienceQueue` of these P
+        """Self-imitate from ``queue`` (an :class:`~introspective_dqn.core.queue.ExperienceQueue` of these P
         members, or None: off) after every :meth:`update`; a no-op while ``sil_weight`` is 0."""
         if queue is not None and queue.population != self.qfn.weight.shape[0]:
             raise ValueError(f"WatkinsQLambda.set_sil_queue: a queue of {queue.population} members for "

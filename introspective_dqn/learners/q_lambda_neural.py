@@ -39,9 +39,9 @@ import copy
 import torch
 from torch.func import functional_call, grad_and_value, stack_module_state, vmap
 
-from introspective_dqn import rng
+from introspective_dqn.core import rng
+from introspective_dqn.core.similarity import EmbeddingSimilarity
 from introspective_dqn.learners.q_lambda import draw_exploration, epsilon_greedy
-from introspective_dqn.similarity import EmbeddingSimilarity
 
 __all__ = ["NeuralWatkinsQLambda", "TrunkSnapshot"]
 
@@ -52,7 +52,7 @@ class NeuralWatkinsQLambda:
     Args:
         models: P modules of identical structure (each member's initial network).
         gamma, lam, alpha, epsilon: γ, λ, the step size α (SGD's, or Adam's learning rate), ε.
-        seeds: member seeds ``[P]`` for the ε-greedy streams (:mod:`introspective_dqn.rng`).
+        seeds: member seeds ``[P]`` for the ε-greedy streams (:mod:`introspective_dqn.core.rng`).
         optimizer: ``"sgd"`` (θ ← θ + αδe, Sutton & Barto 2018 §12.10) or ``"adam"`` (see above).
         betas, adam_eps: Adam's β₁, β₂ and ε (``torch.optim.Adam``'s defaults).
     """
@@ -153,7 +153,7 @@ class NeuralWatkinsQLambda:
 class TrunkSnapshot:
     """h(s) of every member's trunk (``MLPQ.trunk``) under a snapshot of its parameters.
 
-    ``similarity`` is the :class:`~introspective_dqn.similarity.EmbeddingSimilarity` over it
+    ``similarity`` is the :class:`~introspective_dqn.core.similarity.EmbeddingSimilarity` over it
     (queries ``[1|P, N, d]`` are embedded by each member's own snapshot, vmapped);
     :meth:`refresh` copies the agent's current trunk parameters into the snapshot and tells
     the similarity (its cached entry embeddings are then stale).

@@ -6,7 +6,7 @@ Both builders return a :class:`tensordict.nn.TensorDictSequential` that reads
 * :func:`make_mlp_qnet` — the CleanRL CartPole Q-network (obs → 120 → 84 → A,
   ReLU).  The **penultimate activations** ``h(s)`` (the 84 ReLU units) are
   written under ``"embed"`` and the linear head reads from ``"embed"``, so the
-  embedding similarity (:class:`introspective_dqn.similarity.EmbeddingSimilarity`)
+  embedding similarity (:class:`introspective_dqn.core.similarity.EmbeddingSimilarity`)
   can use exactly what the head sees.
 * :func:`make_tile_qnet` — the linear Q over tile features of
   :class:`introspective_dqn.qfunctions.tile.TileCoder`: ``"tile_idx"`` holds the

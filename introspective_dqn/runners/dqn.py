@@ -43,14 +43,19 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 from torchrl.modules import QValueModule
 
-from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state, shaping_state
 from introspective_dqn.config import Config
+from introspective_dqn.core.similarity import EmbeddingSimilarity
 from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import RhoSchedule, make_q_network, make_shaping
 from introspective_dqn.learners.dqn import DQNLearner
+from introspective_dqn.runners.checkpoint import (
+    restore_rng,
+    restore_shaping,
+    rng_state,
+    shaping_state,
+)
 from introspective_dqn.runners.harness import EpisodeTally, RunContext
-from introspective_dqn.similarity import EmbeddingSimilarity
 from introspective_dqn.transforms import (
     SHAPED_REWARD,
     SHAPING,

@@ -45,16 +45,16 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
-from introspective_dqn.checkpoint import restore_shaping, shaping_state
 from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.core.shaping import shaping_reward
+from introspective_dqn.core.similarity import EmbeddingSimilarity
 from introspective_dqn.envs.classic import POPULATION_ENVS
 from introspective_dqn.envs.torchrl_env import wrap_vec
 from introspective_dqn.factories import Members, RhoSchedule, make_env, make_shaping
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.qfunctions.mlp import MLPQ
+from introspective_dqn.runners.checkpoint import restore_shaping, shaping_state
 from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
-from introspective_dqn.shaping import shaping_reward
-from introspective_dqn.similarity import EmbeddingSimilarity
 from introspective_dqn.transforms import (
     SHAPED_REWARD,
     SHAPING,

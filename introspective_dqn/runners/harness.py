@@ -17,7 +17,7 @@ loops, DQN for the TorchRL one) and hands the rest to a :class:`RunContext`:
   ``metrics.csv`` row per finished episode and keeps each member's lengths and
   returns for the summary; :class:`EpisodeTally` keeps the sums of the episodes in
   flight for every loop (a lockstep step at a time, or a DQN collector batch at a time);
-* **the monitor** — ``metrics.csv`` and TensorBoard (:class:`~introspective_dqn.monitor.RunMonitor`),
+* **the monitor** — ``metrics.csv`` and TensorBoard (:class:`~introspective_dqn.runners.monitor.RunMonitor`),
   the log cadence (``logging.log_every``) with the scalars every loop writes
   (``charts/SPS``, ``charts/epsilon``, the queue, the embedding cache), and a final
   set at the end of every run, however short;
@@ -44,10 +44,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from introspective_dqn.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from introspective_dqn.config import Config, NonFiniteError, UserError
-from introspective_dqn.monitor import RunMonitor
-from introspective_dqn.potential import EmbeddingQueuePotential
+from introspective_dqn.core.potential import EmbeddingQueuePotential
+from introspective_dqn.runners.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
+from introspective_dqn.runners.monitor import RunMonitor
 
 __all__ = ["RunContext", "Job", "population_config", "EpisodeLog", "EpisodeTally", "GracefulExit", "summarize_run",
            "flat_hparams", "log_watched", "CHECKPOINT_VERSION"]

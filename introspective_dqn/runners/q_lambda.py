@@ -41,14 +41,14 @@ import numpy as np
 import torch
 
 from introspective_dqn.config import Config
+from introspective_dqn.core.potential import phi_at
+from introspective_dqn.core.rng import Purpose
+from introspective_dqn.core.shaping import shape_step
 from introspective_dqn.envs.delay import can_snapshot
 from introspective_dqn.factories import Members, RhoSchedule, make_env, make_qfunction, make_shaping
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
-from introspective_dqn.potential import phi_at
-from introspective_dqn.rng import Purpose
 from introspective_dqn.runners.compaction import LiveBatch, Retirement, shrink
 from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
-from introspective_dqn.shaping import shape_step
 
 __all__ = ["batch_parts", "resume", "train_q_lambda"]
 

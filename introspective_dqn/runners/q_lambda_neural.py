@@ -22,17 +22,22 @@ import time
 import numpy as np
 import torch
 
-from introspective_dqn.checkpoint import restore_rng, restore_shaping, rng_state, shaping_state
 from introspective_dqn.config import Config
+from introspective_dqn.core.potential import phi_at
+from introspective_dqn.core.rng import Purpose
+from introspective_dqn.core.shaping import shape_step
 from introspective_dqn.envs.delay import with_reward_delay
 from introspective_dqn.envs.torchrl_env import make_gym_vec, wrap_vec
 from introspective_dqn.factories import RhoSchedule, make_shaping
 from introspective_dqn.learners.q_lambda_neural import NeuralWatkinsQLambda, TrunkSnapshot
-from introspective_dqn.potential import phi_at
 from introspective_dqn.qfunctions.mlp import MLPQ
-from introspective_dqn.rng import Purpose
+from introspective_dqn.runners.checkpoint import (
+    restore_rng,
+    restore_shaping,
+    rng_state,
+    shaping_state,
+)
 from introspective_dqn.runners.harness import EpisodeTally, RunContext
-from introspective_dqn.shaping import shape_step
 
 __all__ = ["train_q_lambda_neural"]
 

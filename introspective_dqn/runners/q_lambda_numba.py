@@ -24,10 +24,10 @@ import numpy as np
 import torch
 
 from introspective_dqn.config import Config, ConfigError
+from introspective_dqn.core.potential import DemonstrationPotential, QueuePotential
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.factories import Members, RhoSchedule, make_env, make_qfunction, make_shaping
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
-from introspective_dqn.potential import DemonstrationPotential, QueuePotential
 from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
 
 __all__ = ["numba_unsupported", "uses_numba", "train_q_lambda_numba"]
@@ -89,7 +89,7 @@ def _col(v, P: int, dtype) -> np.ndarray:
 
 
 def _inv_sigma(similarity, P: int, d: int) -> np.ndarray:
-    """``[P|1, d]`` float32 ``1/σ`` of a diagonal :class:`~introspective_dqn.similarity.GaussianSimilarity`."""
+    """``[P|1, d]`` float32 ``1/σ`` of a diagonal :class:`~introspective_dqn.core.similarity.GaussianSimilarity`."""
     inv = getattr(similarity, "inv_sigma", None)
     if inv is None:
         raise ConfigError("agent.backend=numba needs a diagonal Gaussian similarity (similarity.sigma)")

@@ -318,7 +318,7 @@ def test_demo_file():
     low = np.array(mf.feature_bounds()[0]) <= d["obs"]
     assert low.all() and (d["obs"] <= mf.feature_bounds()[1]).all()
     try:
-        from introspective_dqn.demos import load_demos
+        from introspective_dqn.core.demos import load_demos
     except ImportError:
         pass
     else:

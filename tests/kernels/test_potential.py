@@ -39,6 +39,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from introspective_dqn.core.potential import DemonstrationPotential, QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.similarity import GaussianSimilarity
 from introspective_dqn.kernels import potential as kpotential
 from introspective_dqn.kernels.potential import (
     MAX_PRODUCT,
@@ -54,9 +57,6 @@ from introspective_dqn.kernels.potential import (
     write_key,
 )
 from introspective_dqn.kernels.queue import filter_insert
-from introspective_dqn.potential import DemonstrationPotential, QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.similarity import GaussianSimilarity
 
 EPS32 = float(np.finfo(np.float32).eps)
 ABS_FLUSH = 4e-35

@@ -36,7 +36,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from introspective_dqn import rng
+from introspective_dqn.core import rng
 from introspective_dqn.kernels.q_lambda import epsilon_greedy, watkins_update
 from introspective_dqn.learners.q_lambda import WatkinsQLambda, draw_exploration
 from introspective_dqn.learners.q_lambda import epsilon_greedy as learner_epsilon_greedy

@@ -38,8 +38,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from introspective_dqn.core.queue import ExperienceQueue, rank_key
 from introspective_dqn.kernels.queue import build_heaps, filter_insert, filter_insert_heaped
-from introspective_dqn.queue import ExperienceQueue, rank_key
 
 Q_TIES = [-2.0, -0.0, 0.0, 1.0, 1.0, 1.0, 3.5, 7.0]
 

@@ -26,10 +26,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.returns import monte_carlo_returns, reward_to_go
+from introspective_dqn.core.shaping import IntrospectionRecorder
 from introspective_dqn.kernels.returns import mc_returns
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.returns import monte_carlo_returns, reward_to_go
-from introspective_dqn.shaping import IntrospectionRecorder
 
 GAMMAS = st.one_of(st.sampled_from([0.0, 0.5, 0.99, 1.0, 1.0 - 2.0**-40, 0.9, 1e-3]), st.floats(0.0, 1.0))
 LENGTHS = st.one_of(

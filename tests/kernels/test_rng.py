@@ -1,4 +1,4 @@
-"""``kernels.rng`` (``member_key``, ``uniform``) against its torch twin ``introspective_dqn.rng``
+"""``kernels.rng`` (``member_key``, ``uniform``) against its torch twin ``introspective_dqn.core.rng``
 (``member_keys``, ``uniform``, ``uniform_grid``).
 
 Asserted: **bit-identical** results.  The member keys are equal as integers and every float32
@@ -15,7 +15,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from introspective_dqn import rng
+from introspective_dqn.core import rng
 from introspective_dqn.kernels import rng as krng
 
 INT64 = st.integers(-(2**63), 2**63 - 1)

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.config import ConfigError
+from introspective_dqn.runners.checkpoint import load_checkpoint
 from introspective_dqn.runners.dqn import train_dqn
 
 try:

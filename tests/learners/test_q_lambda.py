@@ -143,7 +143,7 @@ def test_act_is_independent_of_population():
     """Every member of a population of 5 acts exactly as a population of 1 with its seed, for both
     random-number purposes, over 600 steps of random Q values with frequent ties (so exploration,
     greedy choice and tie-breaking all matter), across the 256-step chunk boundaries."""
-    from introspective_dqn.rng import Purpose
+    from introspective_dqn.core.rng import Purpose
 
     coder = OneHotCoder([0], [4])
     big = WatkinsQLambda(LinearQ(coder, 3, 5), 1.0, 0.5, 0.1, 0.3, torch.arange(10, 15))

@@ -113,7 +113,7 @@ def test_cli_neural_q_lambda(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     rows = (out / "metrics.csv").read_text().splitlines()
-    from introspective_dqn.monitor import METRIC_COLUMNS
+    from introspective_dqn.runners.monitor import METRIC_COLUMNS
 
     assert rows[0].split(",") == list(METRIC_COLUMNS)
     assert len(rows) == 1 + 2 * 3
@@ -123,7 +123,7 @@ def test_resume_continues_from_the_checkpoint(tmp_path, cfg_factory, monkeypatch
     import csv
     import shutil
 
-    from introspective_dqn.checkpoint import load_checkpoint
+    from introspective_dqn.runners.checkpoint import load_checkpoint
     from introspective_dqn.runners.q_lambda_neural import train_q_lambda_neural
 
     try:

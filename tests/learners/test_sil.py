@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn import rng
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.config import ConfigError, DQNConfig
+from introspective_dqn.core import rng
+from introspective_dqn.core.queue import ExperienceQueue
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.qfunctions.mlp import MLPQ
 from introspective_dqn.qfunctions.tile import LinearQ, OneHotCoder
-from introspective_dqn.queue import ExperienceQueue
 from introspective_dqn.runners import run_training, stacked_dqn
+from introspective_dqn.runners.checkpoint import load_checkpoint
 from introspective_dqn.runners.q_lambda_numba import numba_unsupported, uses_numba
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.runners import q_lambda as runner
 from introspective_dqn.runners import run_training
+from introspective_dqn.runners.checkpoint import load_checkpoint
 from introspective_dqn.runners.compaction import put_rows, take_rows
 from introspective_dqn.runners.harness import Job, population_config
 

@@ -6,8 +6,8 @@ import csv
 import numpy as np
 import pytest
 
-from introspective_dqn.monitor import RunMonitor
 from introspective_dqn.runners.harness import EpisodeLog
+from introspective_dqn.runners.monitor import RunMonitor
 
 
 def events(seed: int, P: int, steps: int):

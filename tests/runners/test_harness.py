@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.runners import run_training
+from introspective_dqn.runners.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 QUIET = ["logging.progress=false"]
@@ -91,8 +91,8 @@ def test_an_exception_in_the_loop_closes_the_outputs_and_keeps_the_rows(tmp_path
 
 
 def test_a_checkpoint_of_another_layout_is_refused_in_one_line(tmp_path, cfg_factory):
-    from introspective_dqn.checkpoint import save_checkpoint
     from introspective_dqn.config import UserError
+    from introspective_dqn.runners.checkpoint import save_checkpoint
 
     save_checkpoint(str(tmp_path), {"version": 1, "finished": False, "config": {}})
     with pytest.raises(UserError, match="layout 1") as e:
@@ -104,8 +104,8 @@ def test_a_checkpoint_from_before_a_new_config_key_resumes_unless_the_key_is_set
     """A run checkpointed by a version without ``shaping.gamma`` / ``shaping.normalize`` resumes
     under this one at their defaults (the paper-scale studies outlive commits), and is refused
     in one line when the new key is set to something else."""
-    from introspective_dqn.checkpoint import save_checkpoint
     from introspective_dqn.config import UserError
+    from introspective_dqn.runners.checkpoint import save_checkpoint
 
     args = ["shaping=introspective", "population=2", "train.episodes=60", *QUIET, "logging.tensorboard=false"]
     run_training(cfg_factory(*args), str(tmp_path), stop_after=20)

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.runners import run_training
+from introspective_dqn.runners.checkpoint import load_checkpoint
 from introspective_dqn.runners.harness import Job, population_config
 
 QUIET = ["logging.progress=false", "logging.tensorboard=false"]

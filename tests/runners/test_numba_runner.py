@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.config import ConfigError
 from introspective_dqn.runners import run_training
+from introspective_dqn.runners.checkpoint import load_checkpoint
 from introspective_dqn.runners.q_lambda_numba import numba_unsupported, uses_numba
 
 try:

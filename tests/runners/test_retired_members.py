@@ -7,10 +7,10 @@ import csv
 import numpy as np
 import torch
 
+from introspective_dqn.core.shaping import IntrospectionRecorder
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.runners import run_training
-from introspective_dqn.shaping import IntrospectionRecorder
 
 EPISODES = 4
 BASE = ["seed=5", "population=3", f"train.episodes={EPISODES}", "logging.progress=false",

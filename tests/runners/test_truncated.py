@@ -7,9 +7,9 @@ only the episodes that terminate.
 
 import pytest
 
-from introspective_dqn.checkpoint import load_checkpoint
 from introspective_dqn.config import ConfigError
 from introspective_dqn.runners import run_training
+from introspective_dqn.runners.checkpoint import load_checkpoint
 from introspective_dqn.runners.q_lambda_numba import numba_unsupported
 
 # MountainCar with a 20-step cap: no episode can reach the goal, so every one is truncated

@@ -76,7 +76,7 @@ class Similarity(nn.Module):
 
     ``supports_log_domain`` declares the log-domain max-product kernel
     (``log_key_rows`` / ``log_query``, used by
-    :class:`~introspective_dqn.potential.QueuePotential`'s fast path); False here.
+    :class:`~introspective_dqn.core.potential.QueuePotential`'s fast path); False here.
     """
 
     supports_log_domain: bool = False
@@ -333,9 +333,9 @@ class EmbeddingSimilarity(Similarity):
 
     ``prepare_keys`` / ``from_keys`` follow the :class:`Similarity` protocol on
     raw observations (keys and queries are embedded with the same snapshot), so it
-    also works inside a plain :class:`~introspective_dqn.potential.QueuePotential`
+    also works inside a plain :class:`~introspective_dqn.core.potential.QueuePotential`
     (which re-embeds all keys whenever the queue changes);
-    :class:`~introspective_dqn.potential.EmbeddingQueuePotential` caches the
+    :class:`~introspective_dqn.core.potential.EmbeddingQueuePotential` caches the
     entries' embeddings instead and only embeds new entries between refreshes.
     ``version`` (bumped by :meth:`refresh`) lets potentials notice a new snapshot.
     """

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.potential import DemonstrationPotential, QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.similarity import GaussianSimilarity
+from introspective_dqn.core.potential import DemonstrationPotential, QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.similarity import GaussianSimilarity
 
 SIGMA = np.array([0.8, 1.5, 0.6])
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.returns import monte_carlo_returns
+from introspective_dqn.core.returns import monte_carlo_returns
 
 
 def ref_returns(r: np.ndarray, gamma: float, length: int | None = None) -> np.ndarray:
@@ -102,7 +102,7 @@ def test_gamma_tensor_rows_are_bitwise_the_float_gamma():
     got = monte_carlo_returns(r, torch.tensor(gammas, dtype=torch.float64), lengths=lengths)
     for k, g in enumerate(gammas):
         assert torch.equal(got[k:k + 1], monte_carlo_returns(r[k:k + 1], g, lengths=lengths[k:k + 1])), k
-    from introspective_dqn.returns import _doubling_scan
+    from introspective_dqn.core.returns import _doubling_scan
 
     scan = _doubling_scan(r[:1].double(), 1.0).float()  # what γ = 1 rows would get from the scan
     assert not torch.equal(scan, got[:1])  # so the test tells the two apart

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from introspective_dqn import analyze, showcase
+from introspective_dqn import analyze
+from introspective_dqn.analysis import showcase
 
 NAMES = ("Q(λ)", "introspective", "introspective + 10 demos")
 TINY = ("--seeds", "2", "--episodes", "5", "--last", "3", "--smooth", "2")

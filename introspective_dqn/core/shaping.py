@@ -101,7 +101,7 @@ class IntrospectionRecorder(nn.Module):
         gamma: discount of the Monte Carlo estimate (eq. 3): a float, or one γ per member
             (a ``[P]`` float64 tensor or a sequence).  Shared values keep the float path;
             mixed ones give member k bitwise the returns of a recorder with the float γ_k
-            (:func:`~introspective_dqn.returns.reward_to_go` per row: a float64 cumulative
+            (:func:`~introspective_dqn.core.returns.reward_to_go` per row: a float64 cumulative
             sum where γ_k = 1, the doubling scan elsewhere).
         max_len: initial buffer length ``T_max`` (the env's step cap); buffers
             double automatically if an episode gets longer.

@@ -1,4 +1,4 @@
-"""Tests of introspective_dqn.stats against scipy and against values computed by hand."""
+"""Tests of introspective_dqn.analysis.stats against scipy and against values computed by hand."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from introspective_dqn import stats as st
+from introspective_dqn.analysis import stats as st
 
 # ------------------------------------------------------------------------ Welch t-test
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.queue import ExperienceQueue
+from introspective_dqn.core.queue import ExperienceQueue
 
 
 class RefFilter:
@@ -242,7 +242,7 @@ def test_version_counter_and_device_follow():
 def test_rank_key_orders_like_filter():
     """Sorting by the int64 rank key is sorting by (q descending, stamp ascending), for any finite
     float32 q (negative, -0.0 == +0.0, denormal, huge); invalid slots rank last."""
-    from introspective_dqn.queue import rank_key
+    from introspective_dqn.core.queue import rank_key
 
     gen = torch.Generator().manual_seed(5)
     special = torch.tensor([0.0, -0.0, 1e-45, -1e-45, 1e-38, -3.4e38, 3.4e38, 1.0, -1.0, 2.5, 2.5])

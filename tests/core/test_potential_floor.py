@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from introspective_dqn.config import ConfigError
+from introspective_dqn.core.potential import QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.similarity import GaussianSimilarity
 from introspective_dqn.envs import worst_return
-from introspective_dqn.potential import QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.similarity import GaussianSimilarity
 
 SIGMA = np.array([0.8, 1.5, 0.6])
 
@@ -251,9 +251,9 @@ def test_the_transform_takes_q_floor_and_its_warning_names_it():
 def test_the_embedding_potential_floors_its_cached_keys_too(q_floor):
     import copy
 
-    from introspective_dqn.potential import EmbeddingQueuePotential
+    from introspective_dqn.core.potential import EmbeddingQueuePotential
+    from introspective_dqn.core.similarity import EmbeddingSimilarity
     from introspective_dqn.qfunctions.mlp import make_mlp_qnet
-    from introspective_dqn.similarity import EmbeddingSimilarity
 
     torch.manual_seed(0)
     snap = copy.deepcopy(make_mlp_qnet(4, 2, [16, 8])[0].module).requires_grad_(False)
@@ -276,7 +276,7 @@ def test_the_embedding_potential_floors_its_cached_keys_too(q_floor):
 def test_env_min_under_a_reward_delay_bounds_every_return_to_go(K, gamma):
     """The lumps of ``env.reward_delay`` (envs/delay.py: the sum paid every K-th step and at the end)
     of −1-a-step episodes of every length L <= T: the lowest return to go from any step is the floor."""
-    from introspective_dqn.returns import monte_carlo_returns
+    from introspective_dqn.core.returns import monte_carlo_returns
 
     T, lowest = 17, 0.0
     for L in range(1, T + 1):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.potential import QueuePotential
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.shaping import IntrospectionRecorder, shaping_reward
-from introspective_dqn.similarity import GaussianSimilarity
+from introspective_dqn.core.potential import QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.shaping import IntrospectionRecorder, shaping_reward
+from introspective_dqn.core.similarity import GaussianSimilarity
 
 
 def test_shaping_reward_formula_and_terminal():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.similarity import GaussianSimilarity, Similarity
+from introspective_dqn.core.similarity import GaussianSimilarity, Similarity
 
 
 def brute(x: np.ndarray, y: np.ndarray, prec: np.ndarray) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 import torch
 
-from introspective_dqn import rng
+from introspective_dqn.core import rng
 
 
 def test_uniform_range_and_moments():

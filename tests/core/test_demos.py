@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from introspective_dqn.demos import DemoFormatError, Demonstrations, load_demos, save_demos
-from introspective_dqn.queue import ExperienceQueue
+from introspective_dqn.core.demos import DemoFormatError, Demonstrations, load_demos, save_demos
+from introspective_dqn.core.queue import ExperienceQueue
 
-SHIPPED = Path(__file__).resolve().parents[1] / "data" / "demos" / "cartpole_10.npz"
+SHIPPED = Path(__file__).resolve().parents[2] / "data" / "demos" / "cartpole_10.npz"
 
 
 def good_arrays() -> dict:
@@ -302,7 +302,7 @@ def test_seed_queue_subset_of_members_with_their_own_gamma():
     """Demos offered to some members only, each with its own γ: every member's queue is slot by slot
     the queue of a one-member run with its float γ, with demos (members 0, 2, 3) or without (1);
     and stays so after the members' own episodes are FILTERed in (IntrospectionRecorder, per-member γ)."""
-    from introspective_dqn.shaping import IntrospectionRecorder
+    from introspective_dqn.core.shaping import IntrospectionRecorder
 
     d = spiky_demos()
     gammas = [1.0, 0.9, 1.0, 0.5]

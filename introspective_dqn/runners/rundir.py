@@ -11,8 +11,8 @@ from __future__ import annotations
 import os
 import shutil
 
-from introspective_dqn.checkpoint import CHECKPOINT_NAME
 from introspective_dqn.config import Config, UserError
+from introspective_dqn.runners.checkpoint import CHECKPOINT_NAME
 
 __all__ = ["check_out_dir", "prepare_run_dir", "report"]
 

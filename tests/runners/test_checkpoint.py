@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from introspective_dqn.checkpoint import load_checkpoint, save_checkpoint
+from introspective_dqn.runners.checkpoint import load_checkpoint, save_checkpoint
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # the torch loop: the compiled one (tests/runners/test_numba_runner.py has its own signal test)
 # finishes these 90 episodes before a signal sent at the 30th row can reach the running loop
 BASE = ["population=3", "seed=7", "train.episodes=30", "shaping=introspective", "shaping.capacity=200",
@@ -156,8 +156,8 @@ def every_kind_of_leaf(make_cfg):
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.data.replay_buffers.samplers import SliceSampler
 
+    from introspective_dqn.core.queue import ExperienceQueue
     from introspective_dqn.envs.cartpole import PopulationCartPole
-    from introspective_dqn.queue import ExperienceQueue
 
     net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2))
     optim = torch.optim.Adam(net.parameters(), lr=1e-3)

@@ -5,7 +5,7 @@ turns a tidy table into per-condition ``[n_seeds, n_points]`` arrays and calls
 :func:`draw_curves`.
 
 * Curves are smoothed per seed with a trailing running mean over ``smooth`` episodes
-  (:func:`introspective_dqn.stats.running_mean`, partial windows at the start).
+  (:func:`introspective_dqn.analysis.stats.running_mean`, partial windows at the start).
 * The line is the mean over seeds; the band is a 95 % percentile-bootstrap CI of that
   mean, resampling *seeds* with replacement (Agarwal et al., 2021). The bootstrap is
   vectorised: a resample is a multinomial weight vector over seeds, so all resamples of

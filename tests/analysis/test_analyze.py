@@ -238,13 +238,15 @@ def test_cli_default_out_baseline_and_figure(tmp_path):
 
 def _figure_titles(monkeypatch, argv) -> list[str]:
     """The titles the CLI gives its figures (one per figure, episodes axis only)."""
-    titles, plot = [], analyze.plot_curves
+    from introspective_dqn.analysis import report
+
+    titles, plot = [], report.plot_curves
 
     def spy(*a, **kw):
         titles.append(kw.get("title"))
         return plot(*a, **kw)
 
-    monkeypatch.setattr(analyze, "plot_curves", spy)
+    monkeypatch.setattr(report, "plot_curves", spy)
     assert analyze.main([*argv, "--x", "episodes", "--n-boot", "50", "--block", "10", "--last", "10",
                          "--no-progress"]) == 0
     return titles
@@ -313,7 +315,7 @@ def test_error_via_subprocess(tmp_path):
 
 # ------------------------------------------------------- constant overrides, --baseline, names
 
-REPO_CONF = Path(__file__).resolve().parents[1] / "conf"
+REPO_CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 def _job(path: Path, overrides, effect=0.0, seed=0, config: str | None = None, hydra: str | None = None,

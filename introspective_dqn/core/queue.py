@@ -268,7 +268,7 @@ class ExperienceQueue(nn.Module):
         ``obs [R, N, d]``, ``action [R, N]``, ``q [R, N]``, ``mask [R, N]``.
 
         The same FILTER, without the ``[P, N]`` padding of the members that offer nothing
-        (the episode-end path of :class:`~introspective_dqn.shaping.IntrospectionRecorder`).
+        (the episode-end path of :class:`~introspective_dqn.core.shaping.IntrospectionRecorder`).
         Every member's stamp advances by N, exactly as the padded :meth:`insert` call would.
         ``n_valid [R]``: ``mask.sum(1)``, when the caller knows it (saves a reduction).
         """

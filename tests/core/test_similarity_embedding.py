@@ -5,17 +5,17 @@ import copy
 import pytest
 import torch
 
-from introspective_dqn.potential import EmbeddingQueuePotential, QueuePotential
-from introspective_dqn.qfunctions.mlp import make_mlp_qnet
-from introspective_dqn.qfunctions.tile import TileCoder
-from introspective_dqn.queue import ExperienceQueue
-from introspective_dqn.similarity import (
+from introspective_dqn.core.potential import EmbeddingQueuePotential, QueuePotential
+from introspective_dqn.core.queue import ExperienceQueue
+from introspective_dqn.core.similarity import (
     MEDIAN_POINTS,
     EmbeddingSimilarity,
     GaussianSimilarity,
     TileSimilarity,
     median_bandwidth,
 )
+from introspective_dqn.qfunctions.mlp import make_mlp_qnet
+from introspective_dqn.qfunctions.tile import TileCoder
 
 
 def setup(bandwidth=None):
