@@ -75,7 +75,7 @@ def train_group(jobs: list[tuple[Any, str]], group_dir: str | None, cwd: str | N
     lost attempt of it left behind are removed first, so a retried group never duplicates rows
     (the launcher has already refused a run directory holding rows of some other run)."""
     from introspective_dqn.runners.checkpoint import checkpoint_path
-    from introspective_dqn.runners.harness import defer_stop_signals
+    from introspective_dqn.runners.stopping import defer_stop_signals
 
     undo = defer_stop_signals()  # a signal during the start-up stops the run at its first step
     try:
@@ -139,7 +139,7 @@ class LocalEngine:
 
     def run(self, groups: list[Group], done: Done) -> None:
         if self.n_workers == 1 or len(groups) <= 1:  # in this process, one group after another
-            from introspective_dqn.runners.harness import defer_stop_signals
+            from introspective_dqn.runners.stopping import defer_stop_signals
 
             defer_stop_signals()  # a signal between two groups stops the next one at its first step
             stopped = False

@@ -55,7 +55,8 @@ from introspective_dqn.runners.checkpoint import (
     rng_state,
     shaping_state,
 )
-from introspective_dqn.runners.harness import EpisodeTally, RunContext
+from introspective_dqn.runners.episodes import EpisodeTally
+from introspective_dqn.runners.harness import RunContext
 from introspective_dqn.transforms import (
     SHAPED_REWARD,
     SHAPING,
@@ -103,19 +104,19 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
 
     # trajectory ids of this process start at traj_base (unique across resumes, SliceSampler reads them)
     loop = {"steps_seen": 0, "collected": 0, "t_sampling": 0.0, "t_training": 0.0, "traj_next": 0}
-    ctx.track_module("learner", learner)
-    ctx.track("shaping", lambda: shaping_state(queue, similarity,
+    ctx.checkpoints.track_module("learner", learner)
+    ctx.checkpoints.track("shaping", lambda: shaping_state(queue, similarity,
                                                snapshot_net.state_dict() if snapshot_net is not None else None),
               lambda st: restore_shaping(st, queue, similarity,
                                          snapshot_net.load_state_dict if snapshot_net is not None else None))
-    ctx.track("rng", lambda: rng_state(vec.envs), lambda st: None)
-    ctx.track("loop", lambda: dict(loop), loop.update)
-    ctx.watch(queue=queue, potential=potential, similarity=similarity)
+    ctx.checkpoints.track("rng", lambda: rng_state(vec.envs), lambda st: None)
+    ctx.checkpoints.track("loop", lambda: dict(loop), loop.update)
+    ctx.logs.watch(queue=queue, potential=potential, similarity=similarity)
     rho_schedule = RhoSchedule.of(cfg)
     if ctx.resuming:
         ctx.restore()
         rho_schedule.step(potential, ctx.episodes.count, dev)  # ρ after the saved episode counts
-        restore_rng(ctx.saved("rng"), vec.envs, process=False)
+        restore_rng(ctx.checkpoints.saved("rng"), vec.envs, process=False)
         print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']}, episode "
               f"{int(ctx.episodes.count[0])} (the in-flight episode restarts from a fresh start state)")
     traj_base = loop["traj_next"]
@@ -133,7 +134,7 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
                           auto_register_policy_transforms=False, postproc=shaper)
     it = iter(collector)
     if ctx.resuming:  # after the collector's set-up draws: the run continues the saved streams
-        restore_rng(ctx.saved("rng"), envs=False)
+        restore_rng(ctx.checkpoints.saved("rng"), envs=False)
     with ctx.running(*ctx.progress(loop["collected"]), "DQN"):
         while not ctx.done(loop["collected"]):
             t0 = time.perf_counter()
@@ -163,21 +164,21 @@ def train_dqn(cfg: Config, out_dir: str, stop_after: int | None = None) -> dict:
                 t0 = time.perf_counter()
                 for _ in range(a.gradient_steps):
                     last_loss, sample, synced = learner.update()
-                    ctx.check_finite(torch.tensor([last_loss]), collected)  # never train on a diverged net
+                    ctx.logs.check_finite(torch.tensor([last_loss]), collected)  # never train on a diverged net
                     # the embedding snapshot follows the target network (or every refresh_every updates)
                     if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
                         snapshot_net.load_state_dict(qnet[0].module.state_dict())
                         similarity.refresh()
                 loop["t_training"] += time.perf_counter() - t0
-                if ctx.log_due(collected):
+                if ctx.logs.due(collected):
                     last_q = learner.mean_q(sample)
-            if ctx.log_due(collected):
-                ctx.log(collected, {"charts/epsilon": learner.epsilon, "losses/td_loss": last_loss,
+            if ctx.logs.due(collected):
+                ctx.logs.log(collected, {"charts/epsilon": learner.epsilon, "losses/td_loss": last_loss,
                                     "losses/q_values": last_q, "time/sampling": loop["t_sampling"],
                                     "time/training": loop["t_training"]}, td=False)
-            if ctx.stop_requested():
+            if ctx.stop.requested():
                 break
-            ctx.maybe_checkpoint(collected, before)
+            ctx.checkpoints.maybe(collected, before)
     collector.shutdown()
     return ctx.finish(loop["collected"], {
         "time_sampling": loop["t_sampling"], "time_training": loop["t_training"], "n_updates": learner.n_updates,

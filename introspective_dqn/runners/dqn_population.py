@@ -54,7 +54,8 @@ from introspective_dqn.factories import Members, RhoSchedule, make_env, make_sha
 from introspective_dqn.learners.dqn_population import PopulationDQNLearner
 from introspective_dqn.qfunctions.mlp import MLPQ
 from introspective_dqn.runners.checkpoint import restore_shaping, shaping_state
-from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
+from introspective_dqn.runners.episodes import EpisodeTally
+from introspective_dqn.runners.harness import Job, RunContext
 from introspective_dqn.transforms import (
     SHAPED_REWARD,
     SHAPING,
@@ -130,18 +131,18 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
         rho_schedule.step(potential, ctx.episodes.count, dev)
 
     loop = {"collected": 0, "t_sampling": 0.0, "t_training": 0.0}
-    ctx.track_module("learner", learner)
-    ctx.track("shaping", lambda: shaping_state(queue, similarity, None if snapshot is None else
+    ctx.checkpoints.track_module("learner", learner)
+    ctx.checkpoints.track("shaping", lambda: shaping_state(queue, similarity, None if snapshot is None else
                                                snapshot.flatten_keys(".").to_dict()),
               lambda st: restore_shaping(st, queue, similarity, None if snapshot is None else
                                          lambda d: snapshot.update_(TensorDict(d, [P]).unflatten_keys("."))))
-    ctx.track("env", vec.get_state, lambda st: None)
-    ctx.track("loop", lambda: dict(loop), loop.update)
-    ctx.watch(queue=queue, potential=potential, similarity=similarity)
+    ctx.checkpoints.track("env", vec.get_state, lambda st: None)
+    ctx.checkpoints.track("loop", lambda: dict(loop), loop.update)
+    ctx.logs.watch(queue=queue, potential=potential, similarity=similarity)
     if ctx.resuming:
         ctx.restore()
         rho_schedule.step(potential, ctx.episodes.count, dev)  # ρ after the saved episode counts
-        vec.set_state(ctx.saved("env"))  # the members' generators; in-flight episodes restart
+        vec.set_state(ctx.checkpoints.saved("env"))  # the members' generators; in-flight episodes restart
         tally.restart(loop["collected"])
         print(f"resuming {out_dir} from its checkpoint at frame {loop['collected']} per member "
               f"(the in-flight episodes restart from fresh start states)")
@@ -183,24 +184,24 @@ def train_dqn_population(cfg: Config, out_dir: str, stop_after: int | None = Non
                 t0 = time.perf_counter()
                 for _ in range(a.gradient_steps):
                     last_loss, sample, synced = learner.update()
-                    ctx.check_finite(last_loss, collected)  # never train on a diverged net
+                    ctx.logs.check_finite(last_loss, collected)  # never train on a diverged net
                     if similarity is not None and (learner.n_updates % refresh_every == 0 if refresh_every else synced):
                         snapshot.update_(learner.params.data)  # the embedding follows the target network
                         similarity.refresh()
                 loop["t_training"] += time.perf_counter() - t0
-                if ctx.log_due(collected):
+                if ctx.logs.due(collected):
                     last_q = learner.mean_q(sample)
-            if ctx.log_due(collected):
-                ctx.log(collected, {"charts/epsilon": learner.epsilon,
+            if ctx.logs.due(collected):
+                ctx.logs.log(collected, {"charts/epsilon": learner.epsilon,
                                     "losses/td_loss": [float(last_loss[sl].mean()) for sl in ctx.members],
                                     "losses/q_values": [float(last_q[sl].mean()) for sl in ctx.members],
                                     **({} if learner.last_sil_loss is None else {"losses/sil_loss": [
                                         float(learner.last_sil_loss[sl].mean()) for sl in ctx.members]}),
                                     "time/sampling": loop["t_sampling"], "time/training": loop["t_training"]},
                         td=False)
-            if ctx.stop_requested():
+            if ctx.stop.requested():
                 break
-            ctx.maybe_checkpoint(collected, before)
+            ctx.checkpoints.maybe(collected, before)
     collector.shutdown()
     return ctx.finish(loop["collected"], {
         "time_sampling": loop["t_sampling"], "time_training": loop["t_training"], "n_updates": learner.n_updates,

@@ -48,7 +48,8 @@ from introspective_dqn.envs.delay import can_snapshot
 from introspective_dqn.factories import Members, RhoSchedule, make_env, make_qfunction, make_shaping
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
 from introspective_dqn.runners.compaction import LiveBatch, Retirement, shrink
-from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
+from introspective_dqn.runners.episodes import EpisodeTally
+from introspective_dqn.runners.harness import Job, RunContext
 
 __all__ = ["batch_parts", "resume", "train_q_lambda"]
 
@@ -80,8 +81,8 @@ def resume(ctx: RunContext, env, agent, tally, recorder, potential, snapshot_env
     ctx.restore()
     rho_of(potential)  # ρ after the saved episode counts
     if snapshot_env:
-        env.set_state(ctx.saved("env"))
-        obs, action, phi = (ctx.saved("loop")[k] for k in ("obs", "action", "phi"))
+        env.set_state(ctx.checkpoints.saved("env"))
+        obs, action, phi = (ctx.checkpoints.saved("loop")[k] for k in ("obs", "action", "phi"))
         idx = agent.observe(obs)[0]
         note = ""
     else:  # restart every in-flight episode
@@ -125,7 +126,7 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
     build = partial(batch_parts, cfg, env, n_actions, obs_np.shape[1], dev, ctx.seeds, members, hyper)
     batch = LiveBatch(P, {k: v for k, v in (("agent", agent), ("tally", tally), ("queue", queue),
                                             ("recorder", recorder)) if v is not None})
-    ctx.before_snapshot(batch.sync)  # checkpoints stay full-size
+    ctx.checkpoints.before_snapshot(batch.sync)  # checkpoints stay full-size
     rho_schedule = RhoSchedule.of(cfg, members)  # the full population's; the batch's rows step theirs
 
     def rho_of(pot):
@@ -140,14 +141,14 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
         return {"obs": batch.full(obs), "action": batch.full(action), "phi": None if phi is None else batch.full(phi)}
 
     snapshot_env = can_snapshot(env)  # the numpy envs can (CartPole, MountainCar, Acrobot); the emulator cannot
-    ctx.track_module("agent", agent)
-    ctx.track("env", env.get_state if snapshot_env else lambda: None, lambda s: None)
-    ctx.track_module("tally", tally)
+    ctx.checkpoints.track_module("agent", agent)
+    ctx.checkpoints.track("env", env.get_state if snapshot_env else lambda: None, lambda s: None)
+    ctx.checkpoints.track_module("tally", tally)
     if queue is not None:
-        ctx.track_module("queue", queue)
-        ctx.track_module("recorder", recorder)
-    ctx.track("loop", loop_state, lambda s: None)
-    ctx.watch(queue=queue)
+        ctx.checkpoints.track_module("queue", queue)
+        ctx.checkpoints.track_module("recorder", recorder)
+    ctx.checkpoints.track("loop", loop_state, lambda s: None)
+    ctx.logs.watch(queue=queue)
     if ctx.resuming:
         obs, idx, action, phi = resume(ctx, env, agent, tally, recorder, potential, snapshot_env, dev, rho_of)
 
@@ -187,12 +188,12 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
             if restart_np is not None and restart_np.any():
                 skip = restart = torch.from_numpy(restart_np).to(dev)
                 n_restarts += int(restart_np.sum())
-                ctx.scalar("env/emulator_restarts", n_restarts, agent.t)
+                ctx.logs.scalar("env/emulator_restarts", n_restarts, agent.t)
             if retired.tensor is not None:
                 skip = retired.tensor if skip is None else skip | retired.tensor
             delta = agent.update(idx, action, reward, q_next, term, cut=cut, shaping=shaping, skip=skip)
             tally.add(reward, shaping)
-            ctx.add_td(delta, batch.rows)
+            ctx.logs.add_td(delta, batch.rows)
             t = agent.t
 
             if any_done:
@@ -202,10 +203,10 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
                 rec = ctx.episodes.end(batch.live[finished], lens, tally.ret.cpu().numpy()[finished],
                                        tally.shaped.cpu().numpy()[finished], t, step=t,
                                        interrupted=None if restart is None else batch.full(restart_np),
-                                       before_write=partial(ctx.check_finite, ctx.abs_td, t))
+                                       before_write=partial(ctx.logs.check_finite, ctx.logs.abs_td, t))
                 if potential is not None and rec.size:
                     r = np.searchsorted(batch.live, rec)
-                    ctx.scalar_mean("shaping/mean_abs_F", rec, tally.abs_f.cpu().numpy()[r] / (t - tally.start[r]), t)
+                    ctx.logs.scalar_mean("shaping/mean_abs_F", rec, tally.abs_f.cpu().numpy()[r] / (t - tally.start[r]), t)
                 rows = torch.from_numpy(finished).to(dev)
                 if recorder is not None:
                     if restart is not None:  # a half episode never enters the queue
@@ -236,11 +237,11 @@ def train_q_lambda(cfg: Config, out_dir: str, stop_after: int | None = None, job
             if potential is not None:
                 phi = phi_next
             ctx.advance()
-            if ctx.log_due(t):
+            if ctx.logs.due(t):
                 if "queue" in batch.home:
                     batch.sync("queue")  # the full-P queue whose statistics the log reports
-                ctx.log(t, {"charts/epsilon": [j.cfg.agent.epsilon for j in ctx.jobs]})
+                ctx.logs.log(t, {"charts/epsilon": [j.cfg.agent.epsilon for j in ctx.jobs]})
             if ctx.should_stop(t):
                 break
-            ctx.maybe_checkpoint(t)
+            ctx.checkpoints.maybe(t)
     return ctx.finish(agent.t)

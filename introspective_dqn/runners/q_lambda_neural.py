@@ -37,7 +37,8 @@ from introspective_dqn.runners.checkpoint import (
     rng_state,
     shaping_state,
 )
-from introspective_dqn.runners.harness import EpisodeTally, RunContext
+from introspective_dqn.runners.episodes import EpisodeTally
+from introspective_dqn.runners.harness import RunContext
 
 __all__ = ["train_q_lambda_neural"]
 
@@ -71,13 +72,13 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
     refresh_every = cfg.similarity.refresh_every or 500
     tally = EpisodeTally(P)
 
-    ctx.track_module("agent", agent)
-    ctx.track("shaping", lambda: shaping_state(queue, similarity,
+    ctx.checkpoints.track_module("agent", agent)
+    ctx.checkpoints.track("shaping", lambda: shaping_state(queue, similarity,
                                                snapshot.state_dict() if snapshot is not None else None),
               lambda st: restore_shaping(st, queue, similarity,
                                          snapshot.load_state_dict if snapshot is not None else None))
-    ctx.track("rng", lambda: rng_state(vec.envs), lambda st: restore_rng(st, vec.envs))
-    ctx.watch(queue=queue, potential=potential, similarity=similarity)
+    ctx.checkpoints.track("rng", lambda: rng_state(vec.envs), lambda st: restore_rng(st, vec.envs))
+    ctx.logs.watch(queue=queue, potential=potential, similarity=similarity)
     if ctx.resuming:
         ctx.restore()
         rho_schedule.step(potential, ctx.episodes.count, cpu)  # ρ after the saved episode counts
@@ -112,8 +113,8 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
                                            f_gamma, term)
             delta = agent.update(obs, action, reward, q_next.amax(-1), term, exploratory | done, shaping)
             if not bool(torch.isfinite(delta).all()):  # Q, θ, Φ or r diverged: stop, naming the member
-                ctx.check_finite(delta.abs(), agent.t)
-            ctx.add_td(delta)
+                ctx.logs.check_finite(delta.abs(), agent.t)
+            ctx.logs.add_td(delta)
             tally.add(reward, shaping)
             t = agent.t
             if snapshot is not None and t % refresh_every == 0:
@@ -138,9 +139,9 @@ def train_q_lambda_neural(cfg: Config, out_dir: str, stop_after: int | None = No
                 phi = phi_next
 
             ctx.advance()
-            if ctx.log_due(t):
-                ctx.log(t, {"charts/epsilon": agent.epsilon, "time/env": t_env})
+            if ctx.logs.due(t):
+                ctx.logs.log(t, {"charts/epsilon": agent.epsilon, "time/env": t_env})
             if ctx.should_stop(t):
                 break
-            ctx.maybe_checkpoint(t)
+            ctx.checkpoints.maybe(t)
     return ctx.finish(agent.t)

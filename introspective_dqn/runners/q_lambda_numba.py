@@ -28,7 +28,8 @@ from introspective_dqn.core.potential import DemonstrationPotential, QueuePotent
 from introspective_dqn.envs.cartpole import PopulationCartPole
 from introspective_dqn.factories import Members, RhoSchedule, make_env, make_qfunction, make_shaping
 from introspective_dqn.learners.q_lambda import WatkinsQLambda
-from introspective_dqn.runners.harness import EpisodeTally, Job, RunContext
+from introspective_dqn.runners.episodes import EpisodeTally
+from introspective_dqn.runners.harness import Job, RunContext
 
 __all__ = ["numba_unsupported", "uses_numba", "train_q_lambda_numba"]
 
@@ -201,7 +202,7 @@ class _Kernels:
                             *self.demo_keys)
         else:
             self.demo_keys = demo_key_arrays(1, A, d, 0)
-        self.abs_td = ctx.abs_td.numpy()
+        self.abs_td = ctx.logs.abs_td.numpy()
         R = max(64 * P, 4096)
         self.events = (np.zeros(R, i64), np.zeros(R, i64), np.zeros(R, i64), np.zeros(R, f64), np.zeros(R, f64),
                        np.zeros(R, f64))
@@ -273,20 +274,20 @@ def train_q_lambda_numba(cfg: Config, out_dir: str, stop_after: int | None = Non
                 queue.changed_in_place()
 
     t = 0
-    ctx.track_module("agent", agent)
-    ctx.track("env", env.get_state, lambda s: None)
-    ctx.track_module("tally", tally)
+    ctx.checkpoints.track_module("agent", agent)
+    ctx.checkpoints.track("env", env.get_state, lambda s: None)
+    ctx.checkpoints.track_module("tally", tally)
     if queue is not None:
-        ctx.track_module("queue", queue)
-        ctx.track_module("recorder", recorder)
-    ctx.track("loop", loop_state, lambda s: None)
-    ctx.before_snapshot(sync)
-    ctx.watch(queue=queue)
+        ctx.checkpoints.track_module("queue", queue)
+        ctx.checkpoints.track_module("recorder", recorder)
+    ctx.checkpoints.track("loop", loop_state, lambda s: None)
+    ctx.checkpoints.before_snapshot(sync)
+    ctx.logs.watch(queue=queue)
     if ctx.resuming:
         ctx.restore()
         RhoSchedule.of(cfg, members).step(potential, ctx.episodes.count, dev)  # ρ after the saved counts
-        env.set_state(ctx.saved("env"))
-        saved = ctx.saved("loop")
+        env.set_state(ctx.checkpoints.saved("env"))
+        saved = ctx.checkpoints.saved("loop")
         obs.copy_(saved["obs"])
         action.copy_(saved["action"])
         if potential is not None:
@@ -311,7 +312,7 @@ def train_q_lambda_numba(cfg: Config, out_dir: str, stop_after: int | None = Non
     ev_t, ev_member, ev_len, ev_ret, ev_shaped, ev_abs_f = k.events
     with ctx.running(*ctx.progress(t), f"Q(λ) P={P} numba"):
         while True:
-            n = max(1, cfg.logging.log_every - (t - ctx.last_log))
+            n = max(1, cfg.logging.log_every - (t - ctx.logs.last_log))
             if every is not None:
                 n = min(n, every - t % every)
             if max_frames is not None:
@@ -327,16 +328,16 @@ def train_q_lambda_numba(cfg: Config, out_dir: str, stop_after: int | None = Non
                 at = ev_t[:n_ev].copy()
                 extra = {"shaping/mean_abs_F": ev_abs_f[:n_ev].copy()} if potential is not None and tensorboard else None
                 ctx.episodes.end_steps(at, ev_member[:n_ev].copy(), ev_len[:n_ev].copy(), ev_ret[:n_ev].copy(),
-                                       ev_shaped[:n_ev].copy(), before_write=partial(ctx.check_finite, ctx.abs_td, t),
+                                       ev_shaped[:n_ev].copy(), before_write=partial(ctx.logs.check_finite, ctx.logs.abs_td, t),
                                        extra=extra)
             if why == fused.NEED_STARTS:
                 k.rewind()
                 if steps == 0:
                     continue
             ctx.advance(steps)
-            if ctx.log_due(t):
-                ctx.log(t, {"charts/epsilon": [j.cfg.agent.epsilon for j in ctx.jobs]})
+            if ctx.logs.due(t):
+                ctx.logs.log(t, {"charts/epsilon": [j.cfg.agent.epsilon for j in ctx.jobs]})
             if ctx.should_stop(t):
                 break
-            ctx.maybe_checkpoint(t, prev)
+            ctx.checkpoints.maybe(t, prev)
     return ctx.finish(t)

@@ -237,7 +237,7 @@ def test_tile_run_checkpoint_loads_back_exactly_and_resumes(tmp_path, cfg_factor
 
     import numpy as np
 
-    from introspective_dqn.runners import harness
+    from introspective_dqn.runners import registry
     from introspective_dqn.runners.q_lambda import train_q_lambda
 
     args = ["population=3", "seed=7", "train.episodes=12", "shaping=introspective", "shaping.capacity=200",
@@ -246,14 +246,14 @@ def test_tile_run_checkpoint_loads_back_exactly_and_resumes(tmp_path, cfg_factor
     ref, run = tmp_path / "ref", tmp_path / "run"
     train_q_lambda(cfg_factory(*args), str(ref))
     saved = []
-    real_save = harness.save_checkpoint
+    real_save = registry.save_checkpoint
 
     def recording_save(run_dir, state):
         saved.append(copy.deepcopy(state))
         return real_save(run_dir, state)
 
     with monkeypatch.context() as m:
-        m.setattr(harness, "save_checkpoint", recording_save)
+        m.setattr(registry, "save_checkpoint", recording_save)
         assert train_q_lambda(cfg_factory(*args), str(run), stop_after=150)["stopped_early"]
     ckpt = load_checkpoint(str(run))
     identical(saved[-1], ckpt)  # the learner gets back exactly what it saved

@@ -6,7 +6,7 @@ import csv
 import numpy as np
 import pytest
 
-from introspective_dqn.runners.harness import EpisodeLog
+from introspective_dqn.runners.episodes import EpisodeLog
 from introspective_dqn.runners.monitor import RunMonitor
 
 

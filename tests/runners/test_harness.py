@@ -85,7 +85,7 @@ def test_an_exception_in_the_loop_closes_the_outputs_and_keeps_the_rows(tmp_path
     with pytest.raises(RuntimeError, match="boom"), ctx.running(*ctx.progress(0), "test"):
         ctx.episodes.end(np.array([0, 1]), np.array([5, 7]), np.array([5.0, 7.0]), np.array([5.0, 7.0]), 7, step=7)
         raise RuntimeError("boom")
-    assert ctx.monitor.closed
+    assert ctx.logs.monitor.closed
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert len(lines) == 3 and lines[1].startswith("0,0,0,7,5,5,5,")
 
@@ -127,19 +127,19 @@ def test_a_checkpoint_from_before_a_new_config_key_resumes_unless_the_key_is_set
 def test_a_moved_clone_names_the_same_demos_file_by_another_path(tmp_path):
     """A checkpoint saved in one clone resumes in a clone elsewhere: ``demos`` is an absolute path,
     compared by file name and content, not by its directory."""
-    from introspective_dqn.runners.harness import _same_setting
+    from introspective_dqn.runners.registry import same_setting
 
     a, b = tmp_path / "a" / "demos.npz", tmp_path / "b" / "demos.npz"
     for p in (a, b):
         p.parent.mkdir()
         p.write_bytes(b"same demos")
-    assert _same_setting("demos", str(a), str(b))
-    assert _same_setting("demos", str(tmp_path / "gone" / "demos.npz"), str(b))  # saved clone not here
+    assert same_setting("demos", str(a), str(b))
+    assert same_setting("demos", str(tmp_path / "gone" / "demos.npz"), str(b))  # saved clone not here
     b.write_bytes(b"other demos")
-    assert not _same_setting("demos", str(a), str(b))  # same name, other content
-    assert not _same_setting("demos", str(a), str(tmp_path / "b" / "other.npz"))
-    assert not _same_setting("demos", str(a), None) and not _same_setting("seed", 1, 2)
-    assert _same_setting("seed", 3, 3)
+    assert not same_setting("demos", str(a), str(b))  # same name, other content
+    assert not same_setting("demos", str(a), str(tmp_path / "b" / "other.npz"))
+    assert not same_setting("demos", str(a), None) and not same_setting("seed", 1, 2)
+    assert same_setting("seed", 3, 3)
 
 
 def test_a_checkpoint_whose_demos_file_is_gone_resumes_only_with_the_same_bytes(tmp_path, cfg_factory):
@@ -175,7 +175,7 @@ def test_the_episode_sums_take_a_collector_batch_as_a_lockstep_loop_takes_its_st
     same rows."""
     import numpy as np
 
-    from introspective_dqn.runners.harness import EpisodeTally
+    from introspective_dqn.runners.episodes import EpisodeTally
 
     rng = np.random.default_rng(0)
     P, T = 3, 40

@@ -84,7 +84,7 @@ def test_a_resumed_runs_retired_members_are_parked_at_once():
     import gymnasium as gym
 
     from introspective_dqn.envs.retire import Retirable
-    from introspective_dqn.runners.harness import EpisodeLog
+    from introspective_dqn.runners.episodes import EpisodeLog
     from introspective_dqn.runners.q_lambda import Retirement
 
     class Counting(gym.Env):
