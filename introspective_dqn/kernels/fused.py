@@ -192,8 +192,8 @@ def run(n_steps, t0, env, agent, coder, loop, tally, episodes, shaping, queue, r
                 for b in range(1, A):
                     q_next_max = qn[b] if qn[b] > q_next_max else q_next_max
             K = ring[p]
-            delta = watkins_update(w, rows[p], a, A, r, q_next_max, gamma[p], f, False, tr_row[p, :K],
-                                   tr_flat[p, :K], trace[p, :K], next_decay[p], t % K, step_size[p])
+            delta = watkins_update(w, rows[p], a, A, r, q_next_max, gamma[p], f, False, tr_row[p], tr_flat[p],
+                                   trace[p], K, next_decay[p], t % K, step_size[p])
             next_decay[p] = np.float32(0.0) if (exploratory or done) else gamma_lambda[p]
             ret[p] += np.float64(r)
             shaped[p] += np.float64(r + f) if kind != SHAPING_NONE else np.float64(r)

@@ -53,15 +53,15 @@ def epsilon_greedy(q, key, t, purpose, epsilon):
 
 @njit(inline="always")
 def watkins_update(w, rows, action, n_actions, reward, q_next_max, gamma, shaping, skip,
-                   tr_row, tr_flat, trace, decay, slot, step_size):
+                   tr_row, tr_flat, trace, K, decay, slot, step_size):
     """One online Watkins Q(λ) step of one member (Alg. 1 line 13); returns δ.
 
     ``rows [T]`` member-global features of s_t, ``q_next_max`` max_b Q(s_{t+1}, b) (0 at a terminal
     s_{t+1}), ``shaping`` F, ``skip``: δ = 0 (a retired member); ``tr_row``, ``tr_flat``, ``trace``
-    the member's ``[K, T]`` ring, ``decay`` this step's trace factor (γλ, or 0 after a cut),
-    ``slot`` = t mod K_k, ``step_size`` α/n (float32)."""
+    the member's ring, flat (``[K_max · T]``, slot k at ``k·T … k·T + T − 1``; its first ``K`` =
+    K_k slots in use), ``decay`` this step's trace factor (γλ, or 0 after a cut), ``slot`` = t mod
+    K_k, ``step_size`` α/n (float32)."""
     T = rows.shape[0]
-    K = trace.shape[0]
     q_sa = np.float32(0.0)
     for j in range(T):
         q_sa += w[rows[j] * n_actions + action]
@@ -73,20 +73,27 @@ def watkins_update(w, rows, action, n_actions, reward, q_next_max, gamma, shapin
     # one pass over the ring in slot order: decay by γλ (or kill after a cut), replace the entries
     # of the features s_t activates, push (s_t, a_t) with trace 1 at its slot, and move each weight
     # by trace · δα/n.  A zero trace moves nothing (w + 0 = w: a weight is never -0), so it is skipped.
+    # Within a slot the traces are set first, then the weights move, in the same (slot, tiling)
+    # order as the torch learner's: the traces read no weight, so the order of the weights'
+    # increments, and every result, is that of one fused pass (a slot's loops split so that the
+    # first has no scattered store).
     for k in range(K):
+        base = k * T
         if k == slot:
             for j in range(T):
-                tr_row[k, j] = rows[j]
+                tr_row[base + j] = rows[j]
                 f = rows[j] * n_actions + action
-                tr_flat[k, j] = f
-                trace[k, j] = np.float32(1.0)
+                tr_flat[base + j] = f
+                trace[base + j] = np.float32(1.0)
                 w[f] += ds
             continue
         for j in range(T):
-            e = trace[k, j] * decay
-            if tr_row[k, j] == rows[j]:
+            e = trace[base + j] * decay
+            if tr_row[base + j] == rows[j]:
                 e = np.float32(0.0)
-            trace[k, j] = e
+            trace[base + j] = e
+        for j in range(T):
+            e = trace[base + j]
             if e != 0.0:
-                w[tr_flat[k, j]] += e * ds
+                w[tr_flat[base + j]] += e * ds
     return delta

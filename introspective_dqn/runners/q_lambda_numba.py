@@ -122,7 +122,7 @@ class _Kernels:
         _, F, A = w.shape
         d = agent.qfn.coder.obs_dim
         kp = agent.kernel_params()
-        self.agent = (w.numpy().reshape(-1), agent.tr_row.numpy(), agent.tr_flat.numpy(), agent.trace.numpy(),
+        self.agent = (w.numpy().reshape(-1), _flat_rings(agent.tr_row), _flat_rings(agent.tr_flat), _flat_rings(agent.trace),
                       agent.next_decay.numpy().reshape(-1), agent.keys.numpy(), kp["ring"], kp["gamma"],
                       kp["gamma_lambda"], kp["step_size"], kp["epsilon"], np.int64(F), np.int64(A))
         self.coder = coder_arrays(agent.qfn.coder)
@@ -225,6 +225,14 @@ class _Kernels:
 
     def live(self) -> int:
         return int((~self.retired).sum())
+
+
+def _flat_rings(ring: torch.Tensor) -> np.ndarray:
+    """A ``[P, K, T]`` ring tensor as the kernels' ``[P, K·T]`` array over the same memory (the
+    kernel's writes are the learner's)."""
+    view = ring.numpy().view()
+    view.shape = (ring.shape[0], -1)  # raises instead of copying where the memory is not contiguous
+    return view
 
 
 def _as_loop(obs: torch.Tensor, action: torch.Tensor, phi: torch.Tensor, T: int) -> tuple:

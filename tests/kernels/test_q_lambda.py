@@ -7,7 +7,7 @@
   exactly on (and one float32 / one float64 step beside) the member's explore draw, steps up to
   ~2**36, both purposes.
 * ``watkins_update(...)`` vs ``WatkinsQLambda.update``, called as ``kernels.fused.run`` calls it
-  (the member's ring slices ``tr_row[p, :K_p]``, ``tr_flat[p, :K_p]``, ``trace[p, :K_p]``,
+  (the member's flat rings ``tr_row[p]``, ``tr_flat[p]``, ``trace[p]`` with its length ``K_p``,
   ``decay = next_decay[p]``, slot ``t mod K_p``, then ``next_decay[p] = 0`` after a cut else the
   float32 γλ of ``kernel_params()``), over random step sequences: rows from a small feature space
   (traces replaced and cleared), also colliding across tilings (two increments of one weight in a
@@ -204,7 +204,8 @@ class KernelAgent:
                 self.w, np.ascontiguousarray(rows[p], dtype=np.int64), np.int64(action[p]), np.int64(self.A),
                 np.float32(reward[p]), q_next_max, np.float32(self.gamma[p]),
                 np.float32(0.0 if f is None else f[p]), bool(False if skip is None else skip[p]),
-                self.tr_row[p, :K], self.tr_flat[p, :K], self.trace[p, :K], np.float32(self.next_decay[p]),
+                self.tr_row[p].reshape(-1), self.tr_flat[p].reshape(-1), self.trace[p].reshape(-1), np.int64(K),
+                np.float32(self.next_decay[p]),
                 np.int64(t % K), np.float32(self.step_size[p]))
             self.next_decay[p] = np.float32(0.0) if cut[p] else self.gamma_lambda[p]
         return delta
