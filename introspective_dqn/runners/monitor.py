@@ -20,6 +20,8 @@ import os
 import time
 from collections.abc import Sequence
 
+import numpy as np
+
 METRIC_COLUMNS = (
     "member",
     "seed",
@@ -120,13 +122,13 @@ class RunMonitor:
         if not n:
             return
         wall = round(time.perf_counter() - self._t0, 3)
-        self._csv.writerows((m, s, e, k, _fmt(r), _fmt(sr), ln, wall, 0) for m, s, e, k, r, sr, ln in
-                            zip(member, seed, episode, env_steps, ret, shaped_return, length, strict=True))
+        self._csv.writerows((m, s, e, k, r, sr, ln, wall, 0) for m, s, e, k, r, sr, ln in
+                            zip(member, seed, episode, env_steps, _cells(ret), _cells(shaped_return), length,
+                                strict=True))
         self._fh.flush()
         self.rows_written += n
         if self.writer is None:
             return
-        import numpy as np
         from tensorboard.compat.proto.summary_pb2 import Summary
 
         file_writer = self.writer._get_file_writer()
@@ -174,6 +176,23 @@ class RunMonitor:
         if self.writer is not None:
             self.writer.flush()
             self.writer.close()
+
+
+def _cells(values: Sequence[float]) -> list:
+    """The values as the csv writer should write them, each as :func:`_fmt` writes it, without a
+    string per value: a whole number (finite, below 1e15) as an ``int``, any other as a ``float``
+    (whose ``str``, which the writer takes, is its ``repr``).  One numpy pass decides which."""
+    a = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        whole = np.isfinite(a) & (a == np.trunc(a)) & (np.abs(a) < 1e15)
+    if whole.all():
+        return a.astype(np.int64).tolist()
+    out = a.tolist()
+    if whole.any():
+        idx = np.flatnonzero(whole)
+        for i, v in zip(idx.tolist(), a[idx].astype(np.int64).tolist(), strict=True):
+            out[i] = v
+    return out
 
 
 def _fmt(x: float) -> str:
