@@ -102,12 +102,22 @@ from introspective_dqn.analysis.summary import (
     summary_markdown,
     truncate_common,
 )
-from introspective_dqn.analysis.sweep import REQUIRED_COLUMNS, find_jobs, load_sweep, read_metrics
+from introspective_dqn.analysis.sweep import (
+    METRICS,
+    OPTIONAL_COLUMNS,
+    REQUIRED_COLUMNS,
+    find_jobs,
+    load_sweep,
+    read_metrics,
+    read_overrides,
+)
 
 __all__ = [
     "AnalysisError",
     "AnalysisWarning",
     "DEFAULT_IGNORE",
+    "METRICS",
+    "OPTIONAL_COLUMNS",
     "REQUIRED_COLUMNS",
     "choose_baseline",
     "condition_label",
@@ -120,6 +130,7 @@ __all__ = [
     "main",
     "plot_curves",
     "read_metrics",
+    "read_overrides",
     "run_matrix",
     "summarize",
     "summary_markdown",
