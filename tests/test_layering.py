@@ -9,7 +9,8 @@ Read from the source (``ast``), counting imports inside functions too:
   rng, demos) imports nothing outside it;
 * the analysis side (``introspective_dqn.analysis``) imports nothing outside it, so it reads
   rows without the training code;
-* no function is longer than 150 lines (each loop reads top to bottom on about a screen or two).
+* no function is longer than 150 lines (each loop reads top to bottom on about a screen or two);
+* every package name a script, benchmark or example imports exists.
 """
 
 import ast
@@ -114,3 +115,27 @@ def test_no_function_longer_than_150_lines():
                 if n > 150:
                     long.append(f"{name}.{node.name}: {n} lines")
     assert not long, long
+
+
+def test_the_scripts_and_benchmarks_import_what_exists():
+    """Every ``introspective_dqn`` name that a script, benchmark or example imports exists (their
+    imports run only when a user runs them, so a moved module would otherwise go unnoticed)."""
+    import importlib
+
+    root = PKG.parent
+    missing = []
+    for path in sorted([*root.glob("scripts/*.py"), *root.glob("benchmarks/*.py"), *root.rglob("examples/*.py")]):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("introspective_dqn"):
+                module = importlib.import_module(node.module)
+                for alias in node.names:
+                    if not hasattr(module, alias.name):
+                        try:
+                            importlib.import_module(f"{node.module}.{alias.name}")
+                        except ModuleNotFoundError:
+                            missing.append(f"{path.relative_to(root)}: {node.module}.{alias.name}")
+            elif isinstance(node, ast.Import):
+                for alias in node.names:
+                    if alias.name.startswith("introspective_dqn"):
+                        importlib.import_module(alias.name)
+    assert not missing, missing
