@@ -1,4 +1,5 @@
-"""Checkpoint and exact resume on the tile-coded Q(λ) path (atomic writes, signals, refusals)."""
+"""Checkpoint and exact resume on the tile-coded Q(λ) path (atomic writes, signals, refusals), and
+ρ remade from the saved episode counts on every runner's resume."""
 
 import csv
 import os
@@ -318,3 +319,50 @@ def test_truncated_or_malformed_checkpoint_is_refused_in_one_line(tmp_path, cfg_
             load_checkpoint(str(tmp_path))
         msg = str(e.value)
         assert msg.startswith(f"{path}: refusing to load checkpoint: ") and "\n" not in msg, msg
+
+
+# short DQN runs with learning (tests/runners/test_dqn_population_runner.py's)
+DQN_FAST = ["agent=dqn", "qfunction=mlp", "agent.learner=stacked", "train.frames=1200", "agent.learning_starts=300",
+            "agent.batch_size=32", "agent.buffer_size=600", "agent.target_update=100", "agent.lr=1e-3",
+            "logging.progress=false", "logging.tensorboard=false"]
+
+NEURAL_Q_LAMBDA = ["agent=q_lambda", "qfunction=mlp", "population=2", "train.episodes=null", "train.frames=600",
+                   "logging.progress=false", "logging.tensorboard=false"]
+
+
+@pytest.mark.parametrize("learner", ["stacked", "torchrl", "neural_q_lambda"])
+def test_a_resumed_run_remakes_rho_from_the_saved_episode_counts(tmp_path, cfg_factory, monkeypatch, learner):
+    """ρ is not checkpointed: a resume sets it from the saved episode counts before the first new
+    step (without that, the resumed run would shape with the schedule's first ρ until an episode
+    ends).  The runners whose resumes restart the episodes in flight (both DQN runners, neural
+    Q(λ)); the tile Q(λ) runners' remake is pinned by their resume tests' rows."""
+    import torch
+
+    from introspective_dqn.factories import RhoSchedule
+    from introspective_dqn.runners import run_training
+
+    schedule = ["shaping=introspective", "similarity=raw", "seed=3", "shaping.rho_schedule=linear",
+                "shaping.rho_decay_episodes=50"]
+    if learner == "neural_q_lambda":
+        cfg, stop = cfg_factory(*NEURAL_Q_LAMBDA, *schedule, "train.checkpoint_every=100"), 250
+    else:
+        cfg = cfg_factory(*DQN_FAST, f"agent.learner={learner}", f"population={2 if learner == 'stacked' else 1}",
+                          *schedule, "train.checkpoint_every=400")
+        stop = 60
+    out = str(tmp_path / "run")
+    assert run_training(cfg, out, stop_after=stop)["stopped_early"]
+    saved = load_checkpoint(out)["episodes"]["count"].copy()
+    assert saved.min() > 0  # some episodes ended: ρ moved off its start
+    calls, real = [], RhoSchedule.step
+
+    def spy(self, potential, episodes, device, rows=None):
+        calls.append((potential.rho.clone(), None if episodes is None else episodes.copy()))
+        real(self, potential, episodes, device, rows)
+        calls[-1] = (*calls[-1], potential.rho.clone())
+
+    monkeypatch.setattr(RhoSchedule, "step", spy)
+    run_training(cfg, out)
+    before, counts, after = calls[0]
+    assert (counts == saved).all()  # the first step of ρ is the resume's, at the saved counts
+    want = RhoSchedule.of(cfg).at(saved).to(after.device)
+    assert torch.equal(after, want) and not torch.equal(before, after)

@@ -184,33 +184,3 @@ def test_gradient_steps_run_that_many_updates_a_batch_and_sync_the_target_by_fra
     assert run_training(one, str(tmp_path / "g1"))["n_updates"] == (1200 - 300) // 25 + 1
     assert rows(tmp_path / "g2") != rows(tmp_path / "g1")  # the extra updates change what is learned
 
-
-@pytest.mark.parametrize("learner", ["stacked", "torchrl"])
-def test_a_resumed_run_remakes_rho_from_the_saved_episode_counts(tmp_path, cfg_factory, monkeypatch, learner):
-    """ρ is not checkpointed: a resume sets it from the saved episode counts before the first new
-    step (without that, the resumed run would shape with the schedule's first ρ until an episode
-    ends).  Both DQN runners; the tile Q(λ) runners' remake is pinned by the resume tests' rows."""
-    from introspective_dqn.factories import RhoSchedule
-    from introspective_dqn.runners.checkpoint import load_checkpoint
-
-    population = "population=2" if learner == "stacked" else "population=1"
-    cfg = cfg_factory(*FAST, f"agent.learner={learner}", population, "shaping=introspective", "similarity=raw",
-                      "seed=3", "shaping.rho_schedule=linear", "shaping.rho_decay_episodes=50",
-                      "train.checkpoint_every=400")
-    out = str(tmp_path / "run")
-    assert run_training(cfg, out, stop_after=60)["stopped_early"]
-    saved = load_checkpoint(out)["episodes"]["count"].copy()
-    assert saved.min() > 0  # some episodes ended: ρ moved off its start
-    calls, real = [], RhoSchedule.step
-
-    def spy(self, potential, episodes, device, rows=None):
-        calls.append((potential.rho.clone(), None if episodes is None else episodes.copy()))
-        real(self, potential, episodes, device, rows)
-        calls[-1] = (*calls[-1], potential.rho.clone())
-
-    monkeypatch.setattr(RhoSchedule, "step", spy)
-    run_training(cfg, out)
-    before, counts, after = calls[0]
-    assert (counts == saved).all()  # the first step of ρ is the resume's, at the saved counts
-    want = RhoSchedule.of(cfg).at(saved).to(after.device)
-    assert torch.equal(after, want) and not torch.equal(before, after)
