@@ -4,7 +4,7 @@ Both cases run the real ``train_dqn`` loop (unshaped, CartPole, one member), int
 round in one process, and write the same ``metrics.csv`` rows (checked).  The "transforms" case
 appends ``Compose(StepCounter(), RewardSum())`` to the env and reads each episode's length and
 return from their keys, as a TorchRL pipeline would; the default reads them from per-batch sums
-(:class:`introspective_dqn.runners.harness.EpisodeTally`).  Prints frames/s of each and the time ratio.
+(:class:`introspective_dqn.runners.episodes.EpisodeTally`).  Prints frames/s of each and the time ratio.
 
     python benchmarks/bench_dqn_episode_stats.py [--frames 6000] [--repeats 3]
 """

@@ -4,7 +4,7 @@ Read top to bottom:
 
 * env — ``GymWrapper`` over ``gymnasium.make_vec`` (sync, autoreset DISABLED,
   :mod:`introspective_dqn.envs.torchrl_env`), one sub-env.  Episode lengths and returns are
-  summed per collector batch (:class:`~introspective_dqn.runners.harness.EpisodeTally`), not by
+  summed per collector batch (:class:`~introspective_dqn.runners.episodes.EpisodeTally`), not by
   TorchRL's ``StepCounter`` / ``RewardSum``: those cost 1.06× the run time here (docs/deviations.md);
 * policy — the Q-network (``qfunction=mlp``: ``observation -> embed -> action_value``;
   ``qfunction=tile``: a linear head over tiles), ``QValueModule`` and ε-greedy

@@ -158,7 +158,7 @@ class EpisodeLog:
         ascending (a member may finish several episodes).  The same rows, counts and summaries as one
         :meth:`end` call per step, written with one flush per job.  ``extra``: TensorBoard tag → one
         value per row, logged per step and job as the mean over the rows written (what
-        :meth:`RunContext.scalar_mean` logs).  Returns the mask of the rows written (those within
+        :meth:`~introspective_dqn.runners.cadence.LogCadence.scalar_mean` logs).  Returns the mask of the rows written (those within
         ``n_episodes``)."""
         n = finished.size
         if n == 0:

@@ -20,7 +20,7 @@ keeps only its algorithm (Alg. 1 for the Q(λ) loops, DQN for the TorchRL ones) 
   ``metrics.csv`` row per finished episode; each loop sums its episodes in flight with an
   :class:`~introspective_dqn.runners.episodes.EpisodeTally`.
 
-The loop's own calls are few: :meth:`~RunContext.seed_everything`, :meth:`~RunContext.restore`
+The loop's own calls to the context itself are few: :meth:`~RunContext.seed_everything`, :meth:`~RunContext.restore`
 when :attr:`~RunContext.resuming`, :meth:`~RunContext.running` around the loop,
 :meth:`~RunContext.should_stop` at each step, and :meth:`~RunContext.finish` at the end.
 """

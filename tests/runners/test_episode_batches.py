@@ -48,7 +48,7 @@ def test_many_steps_at_once_write_what_one_call_per_step_writes(tmp_path, n_epis
     one, many = logs(tmp_path, "one", P, n_episodes, sizes), logs(tmp_path, "many", P, n_episodes, sizes)
     for t, m, ln, rt, sh in ev:
         rec = one.end(m, ln, rt, sh, t, step=t)
-        f = (sh - rt)[np.isin(m, rec)]  # an extra per-row value: logged as RunContext.scalar_mean does
+        f = (sh - rt)[np.isin(m, rec)]  # an extra per-row value: logged as LogCadence.scalar_mean does
         for j, mon in enumerate(one.monitors):
             sel = one.job_of[rec] == j
             if sel.any():
