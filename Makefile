@@ -3,12 +3,20 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+RUN_STAMP := $(VENV)/.installed-run
 
 .PHONY: run test bench reproduce install clean-venv
 
-$(STAMP): pyproject.toml scripts/install_mario.sh
+# what the showcase needs: the package and its own dependencies (no test tools, cluster
+# launchers or the Mario emulator, whose build takes most of a full install's time)
+$(RUN_STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e .
+	@touch $(RUN_STAMP)
+
+# everything: the test tools, the sweep launchers (joblib, submitit, Ray) and Mario
+$(STAMP): $(RUN_STAMP) scripts/install_mario.sh
 	$(PY) -m pip install -q -e '.[dev,sweep]'
 	bash scripts/install_mario.sh $(PY)
 	@touch $(STAMP)
@@ -22,7 +30,7 @@ install: $(STAMP)
 # one training run by hand: python -m introspective_dqn.train ... (README, Running).
 RUN_ARGS ?=
 
-run: $(STAMP)
+run: $(RUN_STAMP)
 	$(PY) -m introspective_dqn.showcase $(RUN_ARGS) $(ARGS)
 
 # both cores (pytest-xdist; tests sharing a module-scoped run stay on one worker: loadgroup);
