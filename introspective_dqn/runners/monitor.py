@@ -15,7 +15,6 @@ Not a paper concept; this is the monitoring contract every later tool
 from __future__ import annotations
 
 import csv
-import math
 import os
 import time
 from collections.abc import Sequence
@@ -89,17 +88,21 @@ class RunMonitor:
         ``interrupted`` marks episodes cut short by an emulator restart (1) — not finished by
         the environment, so analyses can drop them.
         """
-        wall = round(time.perf_counter() - self._t0, 3)
-        flags = interrupted if interrupted is not None else [0] * len(member)
-        rows = zip(member, seed, episode, env_steps, ret, shaped_return, length, flags, strict=True)
-        for m, s, e, n, r, sr, ln, f in rows:
-            self._csv.writerow((m, s, e, n, _fmt(r), _fmt(sr), ln, wall, int(f)))
-        self._fh.flush()
-        self.rows_written += len(member)
+        flags = [int(f) for f in interrupted] if interrupted is not None else [0] * len(member)
+        self._write_rows(member, seed, episode, env_steps, ret, shaped_return, length, flags)
         if self.writer is not None and len(member):
             self.writer.add_scalar("charts/episodic_return", sum(ret) / len(ret), step)
             self.writer.add_scalar("charts/episodic_length", sum(length) / len(length), step)
             self.writer.add_scalar("charts/episodic_shaped_return", sum(shaped_return) / len(shaped_return), step)
+
+    def _write_rows(self, member, seed, episode, env_steps, ret, shaped_return, length, flags) -> None:
+        """One ``metrics.csv`` row per episode (the returns as :func:`_cells` gives them), one flush."""
+        wall = round(time.perf_counter() - self._t0, 3)
+        self._csv.writerows((m, s, e, k, r, sr, ln, wall, f) for m, s, e, k, r, sr, ln, f in
+                            zip(member, seed, episode, env_steps, _cells(ret), _cells(shaped_return), length,
+                                flags, strict=True))
+        self._fh.flush()
+        self.rows_written += len(member)
 
     def episodes_at(
         self,
@@ -121,12 +124,7 @@ class RunMonitor:
         n = len(member)
         if not n:
             return
-        wall = round(time.perf_counter() - self._t0, 3)
-        self._csv.writerows((m, s, e, k, r, sr, ln, wall, 0) for m, s, e, k, r, sr, ln in
-                            zip(member, seed, episode, env_steps, _cells(ret), _cells(shaped_return), length,
-                                strict=True))
-        self._fh.flush()
-        self.rows_written += n
+        self._write_rows(member, seed, episode, env_steps, ret, shaped_return, length, [0] * n)
         if self.writer is None:
             return
         from tensorboard.compat.proto.summary_pb2 import Summary
@@ -179,9 +177,9 @@ class RunMonitor:
 
 
 def _cells(values: Sequence[float]) -> list:
-    """The values as the csv writer should write them, each as :func:`_fmt` writes it, without a
-    string per value: a whole number (finite, below 1e15) as an ``int``, any other as a ``float``
-    (whose ``str``, which the writer takes, is its ``repr``).  One numpy pass decides which."""
+    """The values as the csv writer should write them, without a string per value: a whole number
+    (finite, below 1e15) as an ``int`` (``200``, not ``200.0``), any other as a ``float`` (whose
+    ``str``, which the writer takes, is its ``repr``).  One numpy pass decides which."""
     a = np.asarray(values, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         whole = np.isfinite(a) & (a == np.trunc(a)) & (np.abs(a) < 1e15)
@@ -193,10 +191,3 @@ def _cells(values: Sequence[float]) -> list:
         for i, v in zip(idx.tolist(), a[idx].astype(np.int64).tolist(), strict=True):
             out[i] = v
     return out
-
-
-def _fmt(x: float) -> str:
-    x = float(x)
-    if math.isfinite(x) and x == int(x) and abs(x) < 1e15:
-        return str(int(x))
-    return repr(x)

@@ -1,5 +1,5 @@
 """The run outputs (runners/monitor.py): the batched rows' cells are written byte for byte as
-the one-row path writes them."""
+the number format (whole returns as ints, others by repr) one value at a time gives."""
 
 import csv
 import io
@@ -9,7 +9,15 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from introspective_dqn.runners.monitor import _cells, _fmt
+from introspective_dqn.runners.monitor import _cells
+
+
+def _fmt(x: float) -> str:
+    """The rows' number format, one value at a time: a whole number as an int, else its repr."""
+    x = float(x)
+    if math.isfinite(x) and x == int(x) and abs(x) < 1e15:
+        return str(int(x))
+    return repr(x)
 
 TRICKY = [0.0, -0.0, 1.0, -3.0, 200.0, 0.5, -2.25, 1e15 - 1, 1e15, -1e15, 1e16, 2.0**53, 0.1, 1 / 3,
           math.nan, math.inf, -math.inf, 5e-324, 123456789.0, 999.9999999999999]
