@@ -88,7 +88,7 @@ class DemonstrationPotential(nn.Module):
 
     @rho.setter
     def rho(self, value: float | Tensor) -> None:
-        self._rho = check_rho("DemonstrationPotential", value, self.population)
+        self._rho = check_rho("DemonstrationPotential", value, self.population).to(self.obs.device)
         self._rho_col = self._rho[:, None]
 
     def _prepared(self) -> tuple[tuple[Tensor, ...], Tensor]:

@@ -179,7 +179,7 @@ class QueuePotential:
 
     @rho.setter
     def rho(self, value: float | Tensor) -> None:
-        self._rho = check_rho("QueuePotential", value, self.queue.population)
+        self._rho = check_rho("QueuePotential", value, self.queue.population).to(self.queue.q.device)
         self._rho_col = self._rho[:, None]
 
     @property
